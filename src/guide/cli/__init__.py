@@ -1,0 +1,1 @@
+"""Command-line interface: ``guide <verb>``; each verb is a thin module over the library."""

@@ -1,0 +1,115 @@
+"""Helpers shared by every config: named presets, overrides, (de)serialisation.
+
+Configs are frozen dataclasses. A preset is a named instance; variants are made with
+``dataclasses.replace``. Nothing here imports any other part of guide.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A config name, field or value a user gave is not valid; the message lists valid ones."""
+
+
+def select(registry: Mapping[str, T], name: str, what: str = "preset") -> T:
+    """Return ``registry[name]``, or raise ConfigError listing the valid names."""
+    if name not in registry:
+        valid = ", ".join(sorted(registry))
+        raise ConfigError(f"unknown {what} {name!r}; valid {what}s: {valid}")
+    return registry[name]
+
+
+def field_names(cfg: Any) -> list[str]:
+    return [f.name for f in dataclasses.fields(cfg)]
+
+
+def override(cfg: T, overrides: Mapping[str, Any] | None = None, **kwargs: Any) -> T:
+    """Return a copy of ``cfg`` with fields replaced.
+
+    Keys may be dotted paths into nested dataclasses (``"ppo.clip"``). An unknown field raises
+    ConfigError naming the valid fields at that level.
+    """
+    items = dict(overrides or {})
+    items.update(kwargs)
+    if not items:
+        return cfg
+    nested: dict[str, dict[str, Any]] = {}
+    flat: dict[str, Any] = {}
+    names = field_names(cfg)
+    for key, value in items.items():
+        head, _, rest = key.partition(".")
+        if head not in names:
+            raise ConfigError(
+                f"{type(cfg).__name__} has no field {head!r}; valid fields: {', '.join(names)}"
+            )
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            flat[head] = value
+    for head, sub in nested.items():
+        base = flat.get(head, getattr(cfg, head))
+        if not dataclasses.is_dataclass(base):
+            raise ConfigError(f"field {head!r} of {type(cfg).__name__} is not a nested config")
+        flat[head] = override(base, sub)
+    return dataclasses.replace(cfg, **flat)
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain nested dict of a config (tuples become lists), safe for JSON and torch.save."""
+
+    def conv(v: Any) -> Any:
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, (tuple, list)):
+            return [conv(x) for x in v]
+        if isinstance(v, dict):
+            return {str(k): conv(x) for k, x in v.items()}
+        return v
+
+    return conv(cfg)
+
+
+def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
+    """Rebuild a config of type ``cls`` from :func:`to_dict` output.
+
+    Strict: a missing or unknown key raises ConfigError naming it (e.g. a checkpoint written by
+    another version of the config).
+    """
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(data) - set(fields)
+    if unknown:
+        raise ConfigError(f"{cls.__name__}{path}: unknown fields {sorted(unknown)}")
+    kwargs: dict[str, Any] = {}
+    for name in fields:
+        if name not in data:
+            raise ConfigError(f"{cls.__name__}{path}: missing field {name!r}")
+        kwargs[name] = _coerce(hints.get(name, Any), data[name], f"{path}.{name}")
+    return cls(**kwargs)
+
+
+def _coerce(tp: Any, value: Any, path: str) -> Any:
+    if dataclasses.is_dataclass(tp) and isinstance(value, Mapping):
+        return from_dict(tp, value, path)
+    origin = typing.get_origin(tp)
+    if origin is tuple and isinstance(value, (list, tuple)):
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, path) for v in value)
+        if args and len(args) == len(value):
+            return tuple(_coerce(a, v, path) for a, v in zip(args, value))
+        return tuple(value)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        for a in typing.get_args(tp):
+            if dataclasses.is_dataclass(a) and isinstance(value, Mapping):
+                return from_dict(a, value, path)
+        if isinstance(value, list):
+            return tuple(value)
+    return value
