@@ -1,0 +1,78 @@
+"""Benchmark settings and evaluation options (the paper's Section 4.1).
+
+Each setting fixes a terrain kind, a difficulty level and a geodesic goal-distance range; the
+layouts and spawn/goal pairs of a setting are a pure function of the evaluation seed, drawn
+from a seed space disjoint from training seeds (see :func:`layout_seeds`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from guide.config.base import select
+
+#: Training layouts use seeds below this; evaluation layouts use seeds at or above it.
+EVAL_SEED_BASE = 1_000_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSetting:
+    """One benchmark setting."""
+
+    name: str
+    """Setting name, e.g. ``"maze-hard"``."""
+    kind: str
+    """Terrain kind: ``"maze"`` or ``"cluttered"``."""
+    level: float
+    """Terrain difficulty in [0, 1] (maze: grid size; clutter: obstacle density)."""
+    goal_distance: tuple[float, float]
+    """Range of the geodesic spawn-to-goal distance [m]."""
+
+
+SETTINGS: dict[str, EvalSetting] = {
+    s.name: s
+    for s in (
+        EvalSetting("cluttered-easy", "cluttered", 0.3, (2.0, 6.0)),
+        EvalSetting("cluttered-hard", "cluttered", 0.9, (3.0, 8.0)),
+        EvalSetting("maze-easy", "maze", 0.25, (3.0, 8.0)),
+        EvalSetting("maze-hard", "maze", 1.0, (5.0, 12.0)),
+    )
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """How a benchmark run is sized and scored."""
+
+    layouts: int = 50
+    """Distinct layouts per setting."""
+    episodes: int = 1000
+    """Episodes per setting, spread evenly over the layouts."""
+    seed: int = 0
+    """Evaluation seed: fixes layouts and spawn/goal pairs (disjoint from training seeds)."""
+    num_envs: int = 100
+    """Episodes simulated in parallel."""
+    success_radius: float = 0.2
+    """SR counts an episode when the final distance to the goal is below this [m]."""
+    halt_radius: float = 0.2
+    """Deployment mode: the robot halts when its own estimate ``|g_hat_xy|`` is below this [m]."""
+    timeout_s: float = 60.0
+    """Episode time limit [s]; failed episodes count this long in AT."""
+    deterministic: bool = True
+    """Use the policy's mean action (no sampling)."""
+    deployment_mode: bool = True
+    """Also run every episode in deployment mode (halt on own estimate) to measure FD."""
+    depth_noise: bool = True
+    """Keep the simulated depth noise on during evaluation (as in training)."""
+
+
+def get_setting(name: str) -> EvalSetting:
+    """The setting called ``name``; an unknown name raises ConfigError listing the valid ones."""
+    return select(SETTINGS, name, "setting")
+
+
+def layout_seeds(setting: EvalSetting, cfg: EvalConfig) -> list[int]:
+    """The layout seeds of ``setting`` for ``cfg.seed``: disjoint from training and settings."""
+    index = list(SETTINGS).index(setting.name)
+    base = EVAL_SEED_BASE + cfg.seed * 100_000 + index * 10_000
+    return [base + i for i in range(cfg.layouts)]
