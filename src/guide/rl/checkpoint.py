@@ -1,0 +1,222 @@
+"""Atomic, self-describing training checkpoints.
+
+A checkpoint is one ``torch.save`` file readable with ``torch.load(weights_only=True)`` (only
+tensors, numbers, strings, lists and dicts): model and optimizer state, iteration, every RNG
+state (torch CPU / CUDA, the runner's generators, the env's if it has ``state_dict``), the
+runner's carried state (current observation, recurrent state), the resolved config dict, the
+git hash and :data:`FORMAT_VERSION`. It is written to a temporary file beside the target and
+renamed over it (``os.replace``), so a crash never leaves a half-written checkpoint.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+__all__ = [
+    "FORMAT_VERSION",
+    "CheckpointError",
+    "atomic_save",
+    "capture_rng",
+    "check_config",
+    "check_model",
+    "config_diff",
+    "git_hash",
+    "load_checkpoint",
+    "load_policy",
+    "restore_rng",
+]
+
+FORMAT_VERSION = 1
+"""Bumped whenever the checkpoint layout changes incompatibly."""
+
+REQUIRED_KEYS = ("format_version", "iteration", "model", "optimizer", "config", "rng")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is unreadable, of another format, or does not match this run."""
+
+
+def git_hash(path: str | os.PathLike | None = None) -> str:
+    """``git rev-parse HEAD`` of the repository holding ``path`` (this package by default);
+    ``"+dirty"`` appended when tracked files are modified; ``"unknown"`` outside git."""
+    where = Path(path) if path is not None else Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10
+        )
+        if head.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=where,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def atomic_save(obj: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """``torch.save(obj)`` to ``path`` atomically (temporary file in the same folder, fsync,
+    ``os.replace``). Returns the final path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(dict(obj), f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def capture_rng(generators: Mapping[str, torch.Generator] | None = None) -> dict[str, Any]:
+    """All RNG states that influence training: torch's global CPU and CUDA generators (action
+    sampling) and the named ``generators`` (e.g. mini-batch shuffling)."""
+    state: dict[str, Any] = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    state["generators"] = {k: g.get_state() for k, g in (generators or {}).items()}
+    return state
+
+
+def restore_rng(
+    state: Mapping[str, Any], generators: Mapping[str, torch.Generator] | None = None
+) -> None:
+    """Inverse of :func:`capture_rng`; a named generator missing from ``state`` raises."""
+    torch.set_rng_state(state["torch"].cpu())
+    if "cuda" in state and torch.cuda.is_available():
+        cuda = [s.cpu() for s in state["cuda"]]
+        if len(cuda) == torch.cuda.device_count():
+            torch.cuda.set_rng_state_all(cuda)
+    saved = state.get("generators", {})
+    for name, gen in (generators or {}).items():
+        if name not in saved:
+            raise CheckpointError(f"checkpoint has no state for generator {name!r}")
+        gen.set_state(saved[name].cpu())
+
+
+def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint with ``torch.load(weights_only=True)`` and check its format.
+
+    Raises:
+        CheckpointError: missing file, unreadable / truncated / not a torch file, another
+            ``format_version``, or missing keys -- the message says which.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        ckpt = torch.load(path, map_location=device, weights_only=True)
+    except Exception as err:  # torch raises many types for corrupt files
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is corrupt or not a guide checkpoint "
+            f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})"
+        ) from err
+    if not isinstance(ckpt, dict) or "format_version" not in ckpt:
+        raise CheckpointError(f"{str(path)!r} is not a guide checkpoint (no format_version)")
+    if ckpt["format_version"] != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{str(path)!r} has checkpoint format {ckpt['format_version']}; this guide reads "
+            f"format {FORMAT_VERSION}"
+        )
+    missing = [k for k in REQUIRED_KEYS if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"checkpoint {str(path)!r} lacks {missing}")
+    return ckpt
+
+
+def config_diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted paths where two nested config dicts differ, as ``"path: a != b"`` lines."""
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        out: list[str] = []
+        for key in sorted(set(a) | set(b), key=str):
+            p = f"{prefix}.{key}" if prefix else str(key)
+            if key not in a:
+                out.append(f"{p}: missing in checkpoint")
+            elif key not in b:
+                out.append(f"{p}: only in checkpoint")
+            else:
+                out.extend(config_diff(a[key], b[key], p))
+        return out
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        if len(a) == len(b) and all(not config_diff(x, y) for x, y in zip(a, b)):
+            return []
+        return [f"{prefix}: checkpoint {list(a)} != run {list(b)}"]
+    return [] if a == b else [f"{prefix}: checkpoint {a!r} != run {b!r}"]
+
+
+def check_config(
+    saved: Mapping[str, Any], current: Mapping[str, Any], ignore: tuple[str, ...] = ("runner",)
+) -> None:
+    """Raise CheckpointError listing every field (outside ``ignore``) where the checkpoint's
+    config differs from this run's."""
+    a = {k: v for k, v in saved.items() if k not in ignore}
+    b = {k: v for k, v in current.items() if k not in ignore}
+    diff = config_diff(a, b)
+    if diff:
+        raise CheckpointError(
+            "checkpoint was trained with another config; differing fields:\n  " + "\n  ".join(diff)
+        )
+
+
+def check_model(state_dict: Mapping[str, torch.Tensor], model: nn.Module) -> None:
+    """Raise CheckpointError naming the parameters that are missing, unexpected or of another
+    shape (a checkpoint of another architecture)."""
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state_dict))
+    extra = sorted(set(state_dict) - set(own))
+    shapes = [
+        f"{k}: checkpoint {tuple(state_dict[k].shape)} != model {tuple(own[k].shape)}"
+        for k in sorted(set(own) & set(state_dict))
+        if tuple(own[k].shape) != tuple(state_dict[k].shape)
+    ]
+    if missing or extra or shapes:
+        lines = []
+        if missing:
+            lines.append(
+                f"missing in checkpoint: {', '.join(missing[:8])}"
+                + (" ..." if len(missing) > 8 else "")
+            )
+        if extra:
+            lines.append(
+                f"not in model: {', '.join(extra[:8])}" + (" ..." if len(extra) > 8 else "")
+            )
+        lines.extend(shapes[:8])
+        raise CheckpointError("checkpoint holds another architecture:\n  " + "\n  ".join(lines))
+
+
+def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu"):
+    """Load a trained actor-critic for evaluation or export.
+
+    Returns:
+        ``(model, cfg)``: the ``GuideActorCritic`` in eval mode on ``device`` with the trained
+        weights, and the run's :class:`guide.config.rl.TrainConfig`.
+    """
+    from guide.rl.factory import build_model, config_from_dict
+
+    ckpt = load_checkpoint(path, device)
+    cfg = config_from_dict(ckpt["config"])
+    meta = ckpt.get("meta", {})
+    if "obs_shapes" not in meta or "value_groups" not in meta:
+        raise CheckpointError(f"checkpoint {str(path)!r} lacks obs_shapes / value_groups")
+    obs_shapes = {k: tuple(int(x) for x in v) for k, v in meta["obs_shapes"].items()}
+    model = build_model(cfg, obs_shapes, tuple(meta["value_groups"]))
+    check_model(ckpt["model"], model)
+    model.load_state_dict(ckpt["model"])
+    model.to(device)
+    model.eval()
+    return model, cfg

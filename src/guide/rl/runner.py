@@ -1,0 +1,513 @@
+"""The on-policy training loop: collect a rollout, compute Multi-Critic advantages, update.
+
+The runner sees only the env protocol (``reset``, ``step`` -> obs, reward groups, terminated,
+truncated, extras; ``num_envs``, ``device``, ``reward_groups``, ``obs_shapes``) and the
+actor-critic API (``initial_state``, ``reset_state``, ``detach_state``, ``act``, ``value``,
+``evaluate``, ``estimation_loss``). Everything that decides the next iteration -- weights,
+optimizer, learning rate, RNGs, the env, the current observation and recurrent state -- is in
+the checkpoint, so a resumed run continues exactly as the uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from guide.config.base import ConfigError
+from guide.config.rl import PPOConfig, RunnerConfig
+from guide.rl.checkpoint import (
+    FORMAT_VERSION,
+    CheckpointError,
+    atomic_save,
+    capture_rng,
+    check_config,
+    check_model,
+    git_hash,
+    restore_rng,
+)
+from guide.rl.distributed import DistContext
+from guide.rl.ppo import PPO, NonFiniteLossError, action_std
+from guide.rl.storage import RolloutStorage
+
+__all__ = ["Runner", "TrainingStopped"]
+
+log = logging.getLogger(__name__)
+
+ANCHOR_TARGETS = {"vel": "vel_b", "goal": "goal_b", "spawn": "spawn_b"}
+"""Anchor head name -> observation key of its ground truth."""
+
+
+class TrainingStopped(RuntimeError):
+    """Training stopped on a non-finite loss; the last good checkpoint was kept."""
+
+
+def _state_out(new: Any, old: Any) -> Any:
+    # reset_state / detach_state may work in place (return None) or return a new dict.
+    return old if new is None else new
+
+
+def _to_cpu(x: Any) -> Any:
+    if isinstance(x, Tensor):
+        return x.detach().cpu()
+    if isinstance(x, Mapping):
+        return {k: _to_cpu(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return type(x)(_to_cpu(v) for v in x)
+    return x
+
+
+def _to_device(x: Any, device: torch.device) -> Any:
+    if isinstance(x, Tensor):
+        return x.to(device)
+    if isinstance(x, Mapping):
+        return {k: _to_device(v, device) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_to_device(v, device) for v in x]
+    return x
+
+
+class Runner:
+    """Train ``model`` on ``env`` with recurrent Multi-Critic PPO.
+
+    Args:
+        env: a vectorised env following the guide env protocol (``num_envs`` envs).
+        model: the actor-critic on ``env.device``.
+        ppo: PPO hyper-parameters (``ppo.group_names`` must equal ``env.reward_groups``).
+        runner: run length, checkpoint and logging options.
+        seed: run seed; this rank's RNGs use ``seed + rank``.
+        value_groups: the model's critics; equal to the reward groups (Multi-Critic) or one
+            group (single critic, trained on ``sum_k w_k r^k``). Default: the reward groups.
+        run_dir: where checkpoints, TensorBoard files and ``config.json`` go (rank 0);
+            ``None`` writes nothing.
+        config_dict: the resolved run config (``to_dict(TrainConfig)``) stored in checkpoints.
+        dist_ctx: distributed context (single process by default).
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        model: nn.Module,
+        ppo: PPOConfig,
+        runner: RunnerConfig,
+        seed: int = 0,
+        value_groups: Sequence[str] | None = None,
+        run_dir: str | Path | None = None,
+        config_dict: Mapping[str, Any] | None = None,
+        dist_ctx: DistContext | None = None,
+    ) -> None:
+        self.env = env
+        self.model = model
+        self.cfg = ppo
+        self.rcfg = runner
+        self.dist = dist_ctx or DistContext()
+        self.device = torch.device(env.device)
+        self.num_envs = int(env.num_envs)
+        self.seed = int(seed)
+        self.run_dir = Path(run_dir) if run_dir is not None and self.dist.is_main else None
+        self.config_dict = dict(config_dict or {})
+        self.reward_groups = tuple(env.reward_groups)
+        if tuple(ppo.group_names) != self.reward_groups:
+            raise ConfigError(
+                f"ppo.group_names {tuple(ppo.group_names)} must equal the env's reward groups "
+                f"{self.reward_groups}"
+            )
+        self.value_groups = tuple(value_groups) if value_groups else self.reward_groups
+        weights = torch.tensor(ppo.group_weights, dtype=torch.float32, device=self.device)
+        if self.value_groups == self.reward_groups:
+            self._reward_weights = None  # rewards map one-to-one onto critics
+            adv_weights = weights
+        elif len(self.value_groups) == 1:
+            self._reward_weights = weights  # single critic on sum_k w_k r^k
+            adv_weights = torch.ones(1, device=self.device)
+        else:
+            raise ConfigError(
+                f"value groups {self.value_groups} must equal the reward groups "
+                f"{self.reward_groups} or be a single group"
+            )
+        if ppo.num_mini_batches > self.num_envs:
+            raise ConfigError(
+                f"ppo.num_mini_batches ({ppo.num_mini_batches}) exceeds num_envs ({self.num_envs})"
+            )
+        torch.manual_seed(self.seed + self.dist.rank)  # action sampling uses torch's generator
+        self.generator = torch.Generator().manual_seed(self.seed * 1000 + 17 + self.dist.rank)
+        self.dist.broadcast_module(model)
+        self.ppo = PPO(model, ppo, adv_weights, self.dist, self.value_groups)
+        self.storage = RolloutStorage(
+            ppo.num_steps, self.num_envs, len(self.value_groups), self.device
+        )
+        self.iteration = 0
+        self.obs: dict[str, Tensor] = env.reset()
+        self.state: dict[str, Tensor] = model.initial_state(self.num_envs, self.device)
+        self.last_done = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        self.history: list[dict[str, float]] = []
+        self.last_checkpoint: Path | None = None
+        self._stop = False
+        self._writer = None
+        self._git = git_hash()
+
+    # -- rollout --------------------------------------------------------------------------------
+
+    def _group_rewards(self, rewards: Mapping[str, Tensor]) -> Tensor:
+        r = torch.stack([rewards[k].float() for k in self.reward_groups], dim=-1)  # (N, K)
+        if self._reward_weights is not None:
+            r = (r * self._reward_weights).sum(-1, keepdim=True)
+        return r
+
+    @torch.no_grad()
+    def collect(self) -> dict[str, float]:
+        """Run ``num_steps`` env steps with the current policy into the storage.
+
+        Returns rollout statistics: mean per-step reward per term and group, anchor errors,
+        episode metrics of the episodes that ended, env log values, timing.
+        """
+        self.model.eval()
+        st = self.storage
+        st.clear()
+        st.set_initial_state(_state_out(self.model.detach_state(self.state), self.state))
+        sums: dict[str, Tensor] = {}
+        episode: dict[str, list[Tensor]] = {}
+        env_log: dict[str, float] = {}
+        env_time = 0.0
+        t_start = time.perf_counter()
+
+        def acc(name: str, value: Tensor) -> None:
+            v = value.detach().float().mean()
+            sums[name] = sums[name] + v if name in sums else v
+
+        for _ in range(self.cfg.num_steps):
+            obs = self.obs
+            out = self.model.act(obs, self.state)
+            values = self.model.value(obs)
+            t0 = time.perf_counter()
+            next_obs, rewards, terminated, truncated, extras = self.env.step(out.action)
+            env_time += time.perf_counter() - t0
+            terminated = terminated.bool()
+            truncated = truncated.bool() | extras.get("time_outs", truncated).bool()
+            done = terminated | truncated
+            st.add(
+                obs,
+                out.action,
+                out.log_prob,
+                out.mean,
+                action_std(out, self.model),
+                values,
+                self._group_rewards(rewards),
+                done,
+                truncated & ~terminated,
+                self.last_done,
+            )
+            for k, v in rewards.items():
+                acc(f"reward_group/{k}", v)
+            for k, v in extras.get("terms", {}).items():
+                acc(f"reward/{k}", v)
+            anchors = getattr(out, "anchors", None) or {}
+            for name, key in ANCHOR_TARGETS.items():
+                pred = anchors.get(name)
+                if pred is None or key not in obs:
+                    continue
+                err = pred - obs[key]
+                if name == "vel":
+                    acc("anchor/vel_error", err.norm(dim=-1))
+                else:  # position part [x, y]; the yaw error is logged separately
+                    acc(f"anchor/{name}_error_m", err[..., :2].norm(dim=-1))
+                    if err.shape[-1] > 2:
+                        yaw = torch.atan2(torch.sin(err[..., 2]), torch.cos(err[..., 2])).abs()
+                        acc(f"anchor/{name}_yaw_error_rad", yaw)
+            for k, v in extras.get("episode", {}).items():
+                if isinstance(v, Tensor) and v.numel():
+                    episode.setdefault(k, []).append(v.detach().float().reshape(-1))
+            for k, v in extras.get("log", {}).items():
+                env_log[k] = float(v)
+            self.state = _state_out(self.model.reset_state(out.state, done), out.state)
+            self.obs = next_obs
+            self.last_done = done
+        finite = torch.isfinite(st.rewards).all(dim=1).all(dim=0)  # (G,)
+        if not bool(self.dist.all_reduce_sum((~finite).float()).sum() == 0):
+            bad = [g for g, ok in zip(self.value_groups, finite.tolist()) if not ok]
+            raise NonFiniteLossError(
+                f"non-finite rewards in group(s) {', '.join(bad) or '?'} from the env"
+            )
+        last_values = self.model.value(self.obs)
+        self.ppo.compute_advantages(st, last_values)
+        collect_s = time.perf_counter() - t_start
+        stats = {k: float(v) / self.cfg.num_steps for k, v in sums.items()}
+        for k, vs in episode.items():
+            stats[f"episode/{k}"] = float(torch.cat(vs).mean())
+        stats["episode/count"] = float(sum(len(v) for v in next(iter(episode.values()), [])))
+        for k, v in env_log.items():
+            stats[f"env/{k}"] = v
+        stats["perf/collect_s"] = collect_s
+        stats["perf/env_s"] = env_time
+        return stats
+
+    # -- one iteration ---------------------------------------------------------------------------
+
+    def iterate(self) -> dict[str, float]:
+        """One training iteration (rollout + PPO update); returns its statistics."""
+        t0 = time.perf_counter()
+        stats = self.collect()
+        t1 = time.perf_counter()
+        stats.update(self.ppo.update(self.storage, self.generator))
+        self.state = _state_out(self.model.detach_state(self.state), self.state)
+        t2 = time.perf_counter()
+        self.iteration += 1
+        samples = self.cfg.num_steps * self.num_envs * self.dist.world_size
+        stats["perf/update_s"] = t2 - t1
+        stats["perf/iteration_s"] = t2 - t0
+        stats["perf/samples_per_s"] = samples / max(t2 - t0, 1e-9)
+        stats["perf/env_fraction"] = stats["perf/env_s"] / max(t2 - t0, 1e-9)
+        stats["iteration"] = float(self.iteration)
+        return stats
+
+    # -- checkpoints ----------------------------------------------------------------------------
+
+    def _rank_state(self) -> dict[str, Any]:
+        env_state = None
+        if hasattr(self.env, "state_dict"):
+            env_state = self.env.state_dict()
+        return _to_cpu(
+            {
+                "rng": capture_rng({"minibatch": self.generator}),
+                "env": env_state,
+                "obs": self.obs,
+                "state": self.state,
+                "last_done": self.last_done,
+            }
+        )
+
+    def checkpoint_dict(self) -> dict[str, Any]:
+        """Everything needed to continue this run exactly (see :mod:`guide.rl.checkpoint`).
+
+        Collective on several ranks (each rank's env / RNG / carried state is gathered)."""
+        rank_state = self._rank_state()
+        if self.dist.enabled:
+            import torch.distributed as dist
+
+            ranks: list[Any] | None = [None] * self.dist.world_size if self.dist.is_main else None
+            dist.gather_object(rank_state, ranks, dst=0)
+        else:
+            ranks = [rank_state]
+        return {
+            "format_version": FORMAT_VERSION,
+            "iteration": self.iteration,
+            "model": _to_cpu(self.model.state_dict()),
+            "optimizer": _to_cpu(self.ppo.optimizer.state_dict()),
+            "learning_rate": self.ppo.learning_rate,
+            "config": self.config_dict,
+            "git_hash": self._git,
+            "meta": {
+                "obs_shapes": {k: list(v) for k, v in dict(self.env.obs_shapes).items()},
+                "value_groups": list(self.value_groups),
+                "reward_groups": list(self.reward_groups),
+                "world_size": self.dist.world_size,
+                "num_envs": self.num_envs,
+            },
+            "rng": ranks[0]["rng"] if ranks else {},
+            "ranks": ranks,
+        }
+
+    def save(self, path: str | Path | None = None) -> Path | None:
+        """Write a checkpoint atomically (rank 0; collective on several ranks).
+
+        ``path`` defaults to ``<run_dir>/last.pt``; returns the path written (None on ranks
+        other than 0 or without a run directory and path)."""
+        ckpt = self.checkpoint_dict()
+        if not self.dist.is_main:
+            return None
+        if path is None:
+            if self.run_dir is None:
+                return None
+            path = self.run_dir / "last.pt"
+        written = atomic_save(ckpt, path)
+        self.last_checkpoint = written
+        log.info("checkpoint: %s (iteration %d)", written, self.iteration)
+        return written
+
+    def load(self, ckpt: Mapping[str, Any], strict_config: bool = True) -> None:
+        """Continue from a checkpoint dict (:func:`guide.rl.checkpoint.load_checkpoint`).
+
+        Raises CheckpointError when the architecture or (outside ``runner``) the config
+        differs, naming what differs."""
+        if strict_config and self.config_dict:
+            check_config(ckpt["config"], self.config_dict)
+        meta = ckpt.get("meta", {})
+        if tuple(meta.get("value_groups", self.value_groups)) != self.value_groups:
+            raise CheckpointError(
+                f"checkpoint critics {tuple(meta['value_groups'])} != this run's {self.value_groups}"
+            )
+        check_model(ckpt["model"], self.model)
+        self.model.load_state_dict(ckpt["model"])
+        try:
+            self.ppo.optimizer.load_state_dict(_to_device(ckpt["optimizer"], self.device))
+        except (ValueError, KeyError) as err:
+            raise CheckpointError(f"optimizer state does not fit this model: {err}") from err
+        self.ppo._set_lr(float(ckpt.get("learning_rate", self.cfg.learning_rate)))
+        self.iteration = int(ckpt["iteration"])
+        ranks = ckpt.get("ranks") or []
+        same_layout = (
+            int(meta.get("world_size", 1)) == self.dist.world_size
+            and int(meta.get("num_envs", self.num_envs)) == self.num_envs
+            and len(ranks) == self.dist.world_size
+        )
+        if not same_layout:
+            log.warning(
+                "checkpoint was written by %s rank(s) x %s envs; this run has %d x %d: weights, "
+                "optimizer and iteration restored, envs and RNGs start fresh (not bit-for-bit)",
+                meta.get("world_size"),
+                meta.get("num_envs"),
+                self.dist.world_size,
+                self.num_envs,
+            )
+            return
+        rs = ranks[self.dist.rank]
+        restore_rng(rs["rng"], {"minibatch": self.generator})
+        if rs.get("env") is not None and hasattr(self.env, "load_state_dict"):
+            self.env.load_state_dict(_to_device(rs["env"], self.device))
+            self.obs = _to_device(rs["obs"], self.device)
+            self.state = _to_device(rs["state"], self.device)
+            self.last_done = rs["last_done"].to(self.device)
+        else:
+            log.warning(
+                "the env exposes no state_dict/load_state_dict: it restarts from reset(), so the "
+                "resumed run is not bit-for-bit identical to an uninterrupted one"
+            )
+        self.dist.barrier()
+
+    # -- logging --------------------------------------------------------------------------------
+
+    def _log(self, stats: Mapping[str, float]) -> None:
+        if not self.dist.is_main:
+            return
+        self.history.append(dict(stats))
+        if self.run_dir is None or not self.rcfg.tensorboard:
+            return
+        if self.iteration % self.rcfg.log_interval:
+            return
+        if self._writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._writer = SummaryWriter(log_dir=str(self.run_dir))
+        for k, v in stats.items():
+            if k != "iteration" and math.isfinite(v):
+                self._writer.add_scalar(k, v, self.iteration)
+
+    def write_run_info(self) -> None:
+        """Write ``config.json`` (resolved config, git hash, obs shapes) into the run dir."""
+        if self.run_dir is None:
+            return
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        info = {
+            "config": self.config_dict,
+            "git_hash": self._git,
+            "obs_shapes": {k: list(v) for k, v in dict(self.env.obs_shapes).items()},
+            "value_groups": list(self.value_groups),
+            "world_size": self.dist.world_size,
+        }
+        (self.run_dir / "config.json").write_text(json.dumps(info, indent=2, default=str))
+
+    # -- the loop -------------------------------------------------------------------------------
+
+    def _install_signals(self) -> dict[int, Any]:
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        old: dict[int, Any] = {}
+
+        def handler(signum, frame):  # noqa: ARG001
+            if self._stop:  # second signal: give up immediately
+                signal.signal(signum, old.get(signum, signal.SIG_DFL))
+                raise KeyboardInterrupt
+            log.warning("signal %d: finishing this iteration, then saving a checkpoint", signum)
+            self._stop = True
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, handler)
+        return old
+
+    def _stop_all(self, timed_out: bool = False) -> bool:
+        # every rank must take the same decision (a checkpoint save is collective)
+        flag = torch.tensor([1.0 if (self._stop or timed_out) else 0.0], device=self.device)
+        return bool(self.dist.all_reduce_sum(flag) > 0)
+
+    def learn(self, iterations: int | None = None) -> list[dict[str, float]]:
+        """Train until ``iterations`` (default ``runner.iterations``) have been completed,
+        a signal arrives or ``runner.max_time_s`` passes; always ends with a checkpoint (when
+        there is a run directory). Returns the per-iteration statistics of this call.
+
+        Raises:
+            TrainingStopped: a loss or gradient became NaN / inf (no step was applied from it;
+                the last good checkpoint stays on disk).
+        """
+        target = self.rcfg.iterations if iterations is None else int(iterations)
+        self.write_run_info()
+        start = len(self.history)
+        old = self._install_signals()
+        bar = None
+        if self.dist.is_main and self.rcfg.progress and target > self.iteration:
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=target, initial=self.iteration, desc="train", unit="it", dynamic_ncols=True
+            )
+        t_begin = time.perf_counter()
+        try:
+            while self.iteration < target:
+                try:
+                    stats = self.iterate()
+                except NonFiniteLossError as err:
+                    where = (
+                        f"the last good checkpoint is {self.last_checkpoint}"
+                        if self.last_checkpoint
+                        else "no checkpoint had been written yet"
+                    )
+                    raise TrainingStopped(
+                        f"training stopped at iteration {self.iteration + 1}: {err}; {where}"
+                    ) from err
+                self._log(stats)
+                if bar is not None:
+                    bar.update(1)
+                    post = {"sps": f"{stats['perf/samples_per_s']:.0f}"}
+                    if "episode/success" in stats:
+                        post["success"] = f"{stats['episode/success']:.2f}"
+                    bar.set_postfix(post)
+                if self.rcfg.keep_interval and self.iteration % self.rcfg.keep_interval == 0:
+                    ck = self.checkpoint_dict()
+                    if self.dist.is_main and self.run_dir is not None:
+                        atomic_save(ck, self.run_dir / f"model_{self.iteration:06d}.pt")
+                timed_out = (
+                    self.rcfg.max_time_s > 0
+                    and time.perf_counter() - t_begin >= self.rcfg.max_time_s
+                )
+                stop = self._stop_all(timed_out)
+                if (
+                    stop
+                    or self.iteration % self.rcfg.save_interval == 0
+                    or self.iteration == target
+                ):
+                    self.save()
+                if stop:
+                    log.info("stopping at iteration %d", self.iteration)
+                    break
+        finally:
+            if bar is not None:
+                bar.close()
+            for sig, h in old.items():
+                signal.signal(sig, h)
+            if self._writer is not None:
+                self._writer.flush()
+        return self.history[start:]
+
+    def close(self) -> None:
+        """Close the TensorBoard writer."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
