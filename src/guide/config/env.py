@@ -11,6 +11,9 @@ from __future__ import annotations
 import dataclasses
 
 from guide.config.base import ConfigError, select
+from guide.config.robot import LocomotionConfig
+from guide.config.sensors import CameraConfig, DepthNoiseConfig
+from guide.config.terrain import TerrainConfig
 
 #: Names of the reward groups, in the order the env returns them.
 REWARD_GROUPS: tuple[str, ...] = ("sparse", "dense")
@@ -182,6 +185,14 @@ class CurriculumConfig:
 class EnvConfig:
     """Everything ``NavEnv`` needs; the sub-configs belong to their parts."""
 
+    terrain: TerrainConfig = dataclasses.field(default_factory=TerrainConfig)
+    """Tile geometry and layout generation (also the footprint radius ``robot_radius``)."""
+    camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
+    """Depth camera model, mount and crop."""
+    depth_noise: DepthNoiseConfig = dataclasses.field(default_factory=DepthNoiseConfig)
+    """Synthetic depth noise (Gaussian, dropout, quantization)."""
+    locomotion: LocomotionConfig = dataclasses.field(default_factory=LocomotionConfig)
+    """The surrogate locomotion controller (sub-step, sub-steps per policy step, noise)."""
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
     """Reward weights and parameters."""
     command: CommandFilterConfig = dataclasses.field(default_factory=CommandFilterConfig)
@@ -190,12 +201,8 @@ class EnvConfig:
     """Terrain and goal-distance curricula."""
     episode_length_s: float = 60.0
     """Time limit of an episode [s]; reaching it is a truncation, not a termination."""
-    step_dt: float = 0.1
-    """Policy step [s] (20 locomotion sub-steps at 200 Hz)."""
     prop_low_frames: int = 10
     """Length of the 10 Hz proprio history ``prop_low`` [frames]."""
-    prop_high_frames: int = 20
-    """Length of the 200 Hz proprio history ``prop_high`` [frames] (one policy step)."""
     depth_frames: int = 8
     """Length of the depth history [policy-step frames]."""
     success_distance: float = 0.2
@@ -206,8 +213,6 @@ class EnvConfig:
     """... continuously for this long [s] (``T_hold``)."""
     terminate_on_success: bool = True
     """End the episode at success (training); False keeps it running (e.g. halt-rule evals)."""
-    robot_radius: float = 0.3
-    """Footprint radius for spawn/goal clearance and the geodesic field's inflation [m]."""
     explore_radius: float = 1.0
     """Critic map cells within this distance of the base are marked explored [m]."""
     los_samples: int = 48
@@ -215,8 +220,20 @@ class EnvConfig:
     invalid_action: str = "raise"
     """Non-finite actions: ``"raise"`` (ValueError naming the envs) or ``"zero"`` (zero twist,
     counted in ``extras["log"]["invalid_actions"]``)."""
-    depth_backend: str = "warp"
-    """Depth renderer backend: ``"warp"`` (ray casting) or ``"extrusion"``."""
+    depth_backend: str = "extrusion"
+    """Depth renderer backend (both are Warp kernels): ``"extrusion"`` (closed-form rays against
+    the tile's vertical boxes, exact for guide terrains, fastest on CPU) or ``"warp"``
+    (``wp.mesh_query_ray`` on the merged mesh BVH)."""
+
+    @property
+    def step_dt(self) -> float:
+        """Policy step [s]: locomotion sub-step times sub-steps (0.005 s x 20 = 0.1 s)."""
+        return self.locomotion.dt * self.locomotion.substeps
+
+    @property
+    def prop_high_frames(self) -> int:
+        """Length of the 200 Hz proprio history ``prop_high``: one policy step (20 frames)."""
+        return self.locomotion.substeps
 
     @property
     def max_episode_steps(self) -> int:
@@ -232,8 +249,17 @@ class EnvConfig:
             raise ConfigError(
                 f"EnvConfig.depth_backend must be 'warp' or 'extrusion', got {self.depth_backend!r}"
             )
-        if self.episode_length_s <= 0 or self.step_dt <= 0:
-            raise ConfigError("EnvConfig.episode_length_s and step_dt must be > 0")
+        if self.episode_length_s <= 0:
+            raise ConfigError(
+                f"EnvConfig.episode_length_s must be > 0 [s], got {self.episode_length_s}"
+            )
+        if self.prop_low_frames < 1 or self.depth_frames < 1:
+            raise ConfigError("EnvConfig.prop_low_frames and depth_frames must be >= 1")
+        if self.success_distance <= 0 or self.success_heading <= 0 or self.success_hold_s < 0:
+            raise ConfigError(
+                "EnvConfig needs success_distance > 0 [m], success_heading > 0 [rad] and "
+                "success_hold_s >= 0 [s]"
+            )
 
 
 ENV_PRESETS: dict[str, EnvConfig] = {

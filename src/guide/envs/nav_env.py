@@ -1,0 +1,621 @@
+"""``NavEnv``: goal-initialized visual navigation for the Lite3 over N parallel envs.
+
+One policy step (0.1 s) of :meth:`NavEnv.step`:
+
+1. check the raw action ``(N, 3)`` (shape; NaN/inf -> ValueError naming the envs, or a zero
+   twist when ``invalid_action="zero"``);
+2. command filter (EMA, per-step change limit, magnitude clip; per-env ``a_max``, ``da_max``);
+3. locomotion: 20 sub-steps at 200 Hz (``LocomotionBackend``);
+4. progress bookkeeping: Euclidean and cell (maze hops / geodesic) distances, best-so-far;
+5. terminations (success after the hold time, fall) and truncation (time limit);
+6. rewards (sparse and dense groups, every term logged);
+7. reset the finished envs (curricula, new spawn / goal);
+8. render depth + preprocess for every env and assemble the observations.
+
+Frames: world ``_w``, tile-local ``_l`` (world minus the tile's corner), body ``_b``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from guide.config.env import REWARD_GROUPS, EnvConfig
+from guide.envs import observations as O
+from guide.envs import terminations as T
+from guide.envs.curriculum import GoalCurriculum, TerrainCurriculum, level_of_row, maze_columns
+from guide.envs.episodes import EpisodeSpec
+from guide.envs.rewards import RewardContext, compute_rewards, reward_table
+from guide.envs.world import FieldMaker, make_layout, tile_seed, unique_layouts
+from guide.robot.backend import PROPRIO_DIM, PROPRIO_SLICES
+from guide.robot.collision import CollisionMap
+from guide.robot.command import filter_command
+from guide.terrain import build_world
+
+log = logging.getLogger(__name__)
+
+#: Resolution of the per-env cell-distance field [m] (the 0.05 m occupancy pooled x2).
+FIELD_RESOLUTION = 0.1
+
+
+class NavEnv:
+    """Batched goal-initialized navigation env (see the module docstring for one step).
+
+    Args:
+        cfg: the env config (terrain, camera, depth noise, locomotion, rewards, filter, curricula).
+        num_envs: N parallel envs.
+        seed: run seed; every random component derives its own generator from it.
+        device: torch device of every tensor.
+        episodes: optional fixed episodes (see :meth:`set_episodes`); curricula are then off.
+
+    Attributes:
+        num_envs, device, obs_shapes {key: shape without N}, step_dt (0.1 s),
+        max_episode_steps (600), reward_groups ("sparse", "dense").
+    """
+
+    reward_groups: tuple[str, ...] = REWARD_GROUPS
+
+    def __init__(
+        self,
+        cfg: EnvConfig,
+        num_envs: int = 64,
+        seed: int = 0,
+        device: str | torch.device = "cpu",
+        episodes: Sequence[EpisodeSpec] | None = None,
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.seed = int(seed)
+        self.step_dt = cfg.step_dt
+        self.max_episode_steps = cfg.max_episode_steps
+        from guide.robot.kinematics import standing_height
+
+        self._stand_height = float(standing_height())
+        self._hold_needed = max(1, int(math.ceil(cfg.success_hold_s / cfg.step_dt - 1e-9)))
+        self._rewards = reward_table(cfg.reward)
+        n, dev = num_envs, self.device
+        self._gen = torch.Generator(device=dev).manual_seed(self.seed)
+        self._np_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 5]))
+        cam = cfg.camera
+        self.obs_shapes: dict[str, tuple[int, ...]] = {
+            "prop_low": (cfg.prop_low_frames, PROPRIO_DIM),
+            "prop_high": (cfg.prop_high_frames, PROPRIO_DIM),
+            "depth": (cfg.depth_frames, cam.out_height, cam.out_width),
+            "goal0": (3,),
+            "critic_vec": (O.CRITIC_VEC_DIM,),
+            "critic_maps": (2, cfg.terrain.critic_map_size, cfg.terrain.critic_map_size),
+            "vel_b": (3,),
+            "goal_b": (3,),
+            "spawn_b": (3,),
+        }
+        self.terrain_curriculum = TerrainCurriculum(cfg.curriculum, n, dev, self._gen)
+        self.goal_curriculum = GoalCurriculum(cfg.curriculum)
+        self._episodes: list[EpisodeSpec] | None = None
+        self._alloc_state()
+        if episodes is not None:
+            self.set_episodes(episodes)
+        else:
+            self._build(self._curriculum_layouts(), grid_shape=self._grid_shape())
+            self.reset()
+
+    # ------------------------------------------------------------------ construction
+    def _grid_shape(self) -> tuple[int, int]:
+        c = self.cfg.curriculum
+        return (c.terrain_levels, c.terrain_columns)
+
+    def _curriculum_layouts(self) -> list[Any]:
+        c = self.cfg.curriculum
+        kinds = ["maze" if m else "cluttered" for m in maze_columns(c)]
+        return [
+            make_layout(
+                kinds[col],
+                level_of_row(row, c.terrain_levels),
+                tile_seed(self.seed, row, col, c.terrain_columns),
+                self.cfg.terrain,
+            )
+            for row in range(c.terrain_levels)
+            for col in range(c.terrain_columns)
+        ]
+
+    def _build(self, layouts: list[Any], grid_shape: tuple[int, int] | None) -> None:
+        """(Re)build the world, its collision map, the locomotion backend and the renderer."""
+        from guide.robot.surrogate import SurrogateLocomotion
+        from guide.sensors import DepthNoise, DepthRenderer
+
+        cfg, n, dev = self.cfg, self.num_envs, self.device
+        self.world = build_world(layouts, cfg.terrain, dev, grid_shape=grid_shape)
+        self._field_makers = [
+            FieldMaker(lay, FIELD_RESOLUTION, cfg.terrain.robot_radius)
+            for lay in self.world.layouts
+        ]
+        self.tile = torch.zeros(n, dtype=torch.long, device=dev)
+        self.collision = CollisionMap.from_world(self.world, self.tile)
+        self.locomotion = SurrogateLocomotion(cfg.locomotion, n, dev, self.seed, self.collision)
+        self.renderer = DepthRenderer(cfg.camera, self.world, dev, backend=cfg.depth_backend)
+        self.depth_noise = DepthNoise(cfg.depth_noise, n, seed=self.seed + 7, device=dev)
+        self._occ = self.world.occupancy
+        self._explore_offsets = O.disk_offsets(cfg.explore_radius / self._map_cell, dev)
+        fs = self._field_makers[0].shape
+        self.cell_field = torch.zeros((n, *fs), dtype=torch.float32, device=dev)
+
+    @property
+    def _map_cell(self) -> float:
+        return self.cfg.terrain.size / self.cfg.terrain.critic_map_size
+
+    def _alloc_state(self) -> None:
+        n, dev, f32 = self.num_envs, self.device, torch.float32
+        cc = self.cfg.command
+
+        def zeros(*shape: int, dtype: torch.dtype = f32) -> torch.Tensor:
+            return torch.zeros(shape, dtype=dtype, device=dev)
+
+        self.spawn_l = zeros(n, 3)  # tile-local spawn pose [x, y, yaw]
+        self.goal_l = zeros(n, 3)  # tile-local goal pose
+        self.goal0 = zeros(n, 3)  # goal in the spawn body frame (constant per episode)
+        self.cmd = zeros(n, 3)  # filtered command a_{t-1}
+        self.a_max = self._draw(cc.a_max_low, cc.a_max_high, n)
+        self.da_max = self._draw(cc.da_max_low, cc.da_max_high, n)
+        self.episode_steps = zeros(n, dtype=torch.long)
+        self.hold_steps = zeros(n, dtype=torch.long)
+        self.d_euc0, self.d_euc_best, self.d_euc = zeros(n), zeros(n), zeros(n)
+        self.d_cell0, self.d_cell_best, self.d_cell = zeros(n), zeros(n), zeros(n)
+        self.explored = zeros(n, *self.obs_shapes["critic_maps"][1:])
+        self.active = torch.ones(n, dtype=torch.bool, device=dev)
+        self.episode_index = torch.full((n,), -1, dtype=torch.long, device=dev)
+        # episode metrics
+        self.path_length = zeros(n)
+        self.min_distance = zeros(n)
+        self.any_collision = zeros(n, dtype=torch.bool)
+        self.returns = {g: zeros(n) for g in REWARD_GROUPS}
+        self._prev_xy_l = zeros(n, 2)
+        self.invalid_action_count = 0
+        self._obs: dict[str, torch.Tensor] = {}
+        self.base_pos_w = zeros(n, 3)
+        self.base_rot_w = torch.eye(3, device=dev).repeat(n, 1, 1)
+        self.base_yaw = zeros(n)
+        self.lin_vel_b = zeros(n, 3)
+        self.foot_contacts = torch.ones((n, 4), dtype=torch.bool, device=dev)
+        self.reachable = zeros(n, dtype=torch.bool)
+        self._success = zeros(n, dtype=torch.bool)
+
+    def _draw(self, low: Sequence[float], high: Sequence[float], m: int) -> torch.Tensor:
+        lo = torch.tensor(low, dtype=torch.float32, device=self.device)
+        hi = torch.tensor(high, dtype=torch.float32, device=self.device)
+        return lo + (hi - lo) * torch.rand((m, 3), generator=self._gen, device=self.device)
+
+    # ------------------------------------------------------------------ fixed episodes
+    def set_episodes(self, episodes: Sequence[EpisodeSpec]) -> dict[str, torch.Tensor]:
+        """Switch to fixed-episode mode and reset every env; returns the first observations.
+
+        The world is rebuilt from the distinct ``(kind, level, seed)`` of ``episodes`` (one tile
+        each, in first-seen order); curricula are off. Env ``i`` plays episodes ``i, i + N, ...``;
+        ``extras["episode"]["episode_index"]`` says which episode each ended record belongs to.
+        An env with none left goes idle (``active`` False: zero command, no rewards, no records).
+        """
+        episodes = list(episodes)
+        if not episodes:
+            raise ValueError("set_episodes needs at least one EpisodeSpec")
+        for k, ep in enumerate(episodes):
+            if not isinstance(ep, EpisodeSpec):
+                raise ValueError(f"episodes[{k}] is a {type(ep).__name__}, not an EpisodeSpec")
+        layouts, index = unique_layouts([ep.layout_key for ep in episodes], self.cfg.terrain)
+        for k, ep in enumerate(episodes):
+            for name in ("spawn", "goal"):
+                xy = np.asarray(getattr(ep, name)[:2])
+                lay = layouts[index[ep.layout_key]]
+                if np.any(xy < 0) or np.any(xy >= lay.size) or lay.lookup(lay.occupancy, xy):
+                    raise ValueError(
+                        f"episodes[{k}].{name} {tuple(xy)} is outside the tile or in an obstacle"
+                    )
+        self._episodes = episodes
+        self._episode_tile = [index[ep.layout_key] for ep in episodes]
+        self._next_episode = 0
+        self._build(layouts, grid_shape=None)
+        self.active[:] = True
+        return self.reset()
+
+    @property
+    def fixed_episodes(self) -> bool:
+        """True in fixed-episode mode."""
+        return self._episodes is not None
+
+    @property
+    def episodes_finished(self) -> bool:
+        """Fixed-episode mode: every episode has been played to its end."""
+        return self._episodes is not None and not bool(self.active.any())
+
+    # ------------------------------------------------------------------ reset
+    def reset(self) -> dict[str, torch.Tensor]:
+        """Start a new episode in every env; returns the observations (histories filled with
+        the first frame repeated). In fixed-episode mode this restarts the episode list."""
+        if self._episodes is not None:
+            self._next_episode = 0
+            self.active[:] = True
+        ids = torch.arange(self.num_envs, device=self.device)
+        self._reset_envs(ids)
+        self._obs = self._observe(ids, None)
+        return self._obs
+
+    def observations(self) -> dict[str, torch.Tensor]:
+        """The latest observations (what the last ``reset`` / ``step`` returned)."""
+        return self._obs
+
+    def _assign_tiles(self, ids: torch.Tensor) -> None:
+        if self._episodes is None:
+            self.tile[ids] = self.terrain_curriculum.tile[ids]
+            return
+        m = ids.numel()
+        nxt = self._next_episode + torch.arange(m)
+        have = nxt < len(self._episodes)
+        self._next_episode += int(have.sum())
+        ep_idx = torch.where(have, nxt, torch.full_like(nxt, -1)).to(self.device)
+        self.episode_index[ids] = ep_idx
+        self.active[ids] = have.to(self.device)
+        # idle envs keep a valid tile (and the last spawn) but are never reported again
+        tiles = [
+            self._episode_tile[int(e)] if e >= 0 else int(self.tile[i])
+            for i, e in zip(ids.tolist(), ep_idx.tolist())
+        ]
+        self.tile[ids] = torch.tensor(tiles, dtype=torch.long, device=self.device)
+
+    def _sample_poses(self, ids: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """Spawn and goal poses ``(M, 3)`` (tile-local) for the envs ``ids`` (per-reset work)."""
+        m = ids.numel()
+        spawn = np.zeros((m, 3))
+        goal = np.zeros((m, 3))
+        tiles = self.tile[ids].cpu().numpy()
+        if self._episodes is not None:
+            for k, e in enumerate(self.episode_index[ids].tolist()):
+                if e >= 0:
+                    spawn[k], goal[k] = self._episodes[e].spawn, self._episodes[e].goal
+                else:  # idle env: stand at its last spawn with the goal there
+                    spawn[k] = goal[k] = self.spawn_l[ids[k]].cpu().numpy()
+            return spawn, goal
+        low, high = self.goal_curriculum.range()
+        for t in np.unique(tiles):
+            rows = np.flatnonzero(tiles == t)
+            lay = self.world.layouts[int(t)]
+            try:
+                pairs = lay.sample_spawn_goal(
+                    self._np_rng,
+                    len(rows),
+                    low,
+                    high,
+                    self.cfg.terrain.robot_radius,
+                    FIELD_RESOLUTION,
+                )
+            except ValueError:  # the range does not fit this tile: take any reachable pair
+                pairs = lay.sample_spawn_goal(
+                    self._np_rng,
+                    len(rows),
+                    min(low, 0.5),
+                    1e9,
+                    self.cfg.terrain.robot_radius,
+                    FIELD_RESOLUTION,
+                )
+            spawn[rows, :2], goal[rows, :2] = pairs.spawn, pairs.goal
+        yaws = self._np_rng.uniform(-math.pi, math.pi, size=(m, 2))
+        spawn[:, 2], goal[:, 2] = yaws[:, 0], yaws[:, 1]
+        return spawn, goal
+
+    def _reset_envs(self, ids: torch.Tensor) -> None:
+        """Reset the state of envs ``ids (M,)``: tile, spawn / goal, fields, locomotion."""
+        if ids.numel() == 0:
+            return
+        dev, cfg = self.device, self.cfg
+        self._assign_tiles(ids)
+        self.collision.env_tile = self.tile
+        spawn_np, goal_np = self._sample_poses(ids)
+        fields = [
+            self._field_makers[int(t)].field(g[:2])
+            for t, g in zip(self.tile[ids].tolist(), goal_np)
+        ]
+        self.cell_field[ids] = torch.from_numpy(np.stack(fields)).to(dev)
+        spawn = torch.as_tensor(spawn_np, dtype=torch.float32, device=dev)
+        goal = torch.as_tensor(goal_np, dtype=torch.float32, device=dev)
+        self.spawn_l[ids], self.goal_l[ids] = spawn, goal
+        self.goal0[ids] = O.relative_pose(goal[:, :2], goal[:, 2], spawn[:, :2], spawn[:, 2])
+        d_euc = torch.linalg.vector_norm(goal[:, :2] - spawn[:, :2], dim=-1)
+        d_cell = O.lookup(self.cell_field, ids, spawn[:, :2], FIELD_RESOLUTION)
+        d_cell = torch.where(torch.isfinite(d_cell), d_cell, d_euc)
+        self.d_euc0[ids] = self.d_euc_best[ids] = self.d_euc[ids] = d_euc
+        self.d_cell0[ids] = self.d_cell_best[ids] = self.d_cell[ids] = d_cell
+        self.min_distance[ids] = d_euc
+        self.cmd[ids] = 0.0
+        if cfg.command.resample_on_reset:
+            m = ids.numel()
+            self.a_max[ids] = self._draw(cfg.command.a_max_low, cfg.command.a_max_high, m)
+            self.da_max[ids] = self._draw(cfg.command.da_max_low, cfg.command.da_max_high, m)
+        self.episode_steps[ids] = 0
+        self.hold_steps[ids] = 0
+        self.path_length[ids] = 0.0
+        self.any_collision[ids] = False
+        for g in REWARD_GROUPS:
+            self.returns[g][ids] = 0.0
+        self.explored[ids] = 0.0
+        self._prev_xy_l[ids] = spawn[:, :2]
+        O.mark_explored(self.explored[ids], spawn[:, :2], self._map_cell, self._explore_offsets)
+        pose_w = torch.cat([self.world.to_world(self.tile[ids], spawn[:, :2]), spawn[:, 2:3]], -1)
+        self.locomotion.reset(ids, pose_w)
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, action: torch.Tensor
+    ) -> tuple[
+        dict[str, torch.Tensor],
+        dict[str, torch.Tensor],
+        torch.Tensor,
+        torch.Tensor,
+        dict[str, Any],
+    ]:
+        """Advance every env one policy step (0.1 s) under the raw twist ``action (N, 3)``
+        ``[vx, vy, wz]`` (body frame; m/s, m/s, rad/s).
+
+        Returns ``(obs, rewards, terminated, truncated, extras)``: ``obs`` as
+        :attr:`obs_shapes`; ``rewards`` {"sparse": (N,), "dense": (N,)}; ``terminated`` (N,)
+        bool (success or fall); ``truncated`` (N,) bool (time limit); ``extras`` with
+        ``terms`` {name: (N,)} (weighted), ``time_outs`` (= truncated), ``episode``
+        {metric: (M,)} of the M episodes that ended, ``log`` {name: float}. Finished envs
+        are reset inside; ``obs`` is then their new episode's first observation.
+        """
+        raw, n_invalid = self._check_action(action)
+        cmd_prev = self.cmd
+        cmd = filter_command(raw, cmd_prev, self.cfg.command.alpha, self.da_max, self.a_max)
+        cmd = torch.where(self.active[:, None], cmd, torch.zeros_like(cmd))
+        t_ep = self.episode_steps.float() * self.step_dt
+        ls = self.locomotion.step(cmd, t_ep)
+        self.cmd = cmd
+        self.episode_steps += 1
+        xy_l = self.world.to_tile(self.tile, ls.base_pos_w[:, :2])
+        ctx, done_info = self._progress(ls, xy_l, cmd, cmd_prev, raw)
+        groups, terms = compute_rewards(ctx, self.cfg.reward, self._rewards)
+        terminated, truncated = done_info
+        inactive = ~self.active
+        if bool(inactive.any()):  # idle envs (fixed-episode mode): nothing to report
+            for g in groups.values():
+                g.masked_fill_(inactive, 0.0)
+            for v in terms.values():
+                v.masked_fill_(inactive, 0.0)
+            terminated, truncated = terminated & self.active, truncated & self.active
+        for g in REWARD_GROUPS:
+            self.returns[g] += groups[g]
+        done = terminated | truncated
+        if self._episodes is not None:
+            # idle envs run out their clock silently and are restarted (still idle) on timeout
+            done = done | (inactive & (self.episode_steps >= self.max_episode_steps))
+        ids = done.nonzero().flatten()
+        episode = self._finish(ids, terminated, truncated, ctx)
+        self._reset_envs(ids)
+        self._obs = self._observe(ids, ls)
+        extras = {
+            "terms": terms,
+            "time_outs": truncated.clone(),
+            "episode": episode,
+            "log": self._log(n_invalid),
+        }
+        return self._obs, groups, terminated, truncated, extras
+
+    def _check_action(self, action: Any) -> tuple[torch.Tensor, int]:
+        a = torch.as_tensor(action)
+        if a.shape != (self.num_envs, 3):
+            raise ValueError(
+                f"action must have shape ({self.num_envs}, 3) = (num_envs, [vx, vy, wz]), got "
+                f"{tuple(a.shape)}"
+            )
+        if a.dtype.is_complex or not (a.dtype.is_floating_point or a.dtype == torch.long):
+            raise ValueError(f"action must be a real float tensor, got dtype {a.dtype}")
+        a = a.to(device=self.device, dtype=torch.float32)
+        finite = torch.isfinite(a).all(dim=-1)
+        if bool(finite.all()):
+            return a, 0
+        bad = (~finite).nonzero().flatten().tolist()
+        if self.cfg.invalid_action == "raise":
+            raise ValueError(
+                f"non-finite action (NaN/inf) for envs {bad[:16]}{' ...' if len(bad) > 16 else ''}"
+                f" ({len(bad)} of {self.num_envs}); set EnvConfig.invalid_action='zero' to "
+                "replace them by a zero twist"
+            )
+        self.invalid_action_count += len(bad)
+        return torch.where(finite[:, None], a, torch.zeros_like(a)), len(bad)
+
+    def _progress(
+        self,
+        ls: Any,
+        xy_l: torch.Tensor,
+        cmd: torch.Tensor,
+        cmd_prev: torch.Tensor,
+        raw: torch.Tensor,
+    ) -> tuple[RewardContext, tuple[torch.Tensor, torch.Tensor]]:
+        """Distances, terminations and the reward context; updates the best-so-far state."""
+        cfg = self.cfg
+        all_ids = torch.arange(self.num_envs, device=self.device)
+        d_euc = torch.linalg.vector_norm(self.goal_l[:, :2] - xy_l, dim=-1)
+        d_cell = O.lookup(self.cell_field, all_ids, xy_l, FIELD_RESOLUTION)
+        d_cell = torch.where(torch.isfinite(d_cell), d_cell, self.d_cell)  # inside a wall: hold
+        yaw_err = O.wrap_angle(self.goal_l[:, 2] - ls.yaw)
+        near = d_euc < cfg.reward.sigma_soft
+        los = O.line_of_sight(
+            self._occ, self.tile, xy_l, self.goal_l[:, :2], self.world.resolution, cfg.los_samples
+        )
+        reachable = near & los
+        within = T.within_goal(d_euc, yaw_err, cfg.success_distance, cfg.success_heading)
+        self.hold_steps = T.update_hold(self.hold_steps, within)
+        success = T.success(self.hold_steps, self._hold_needed)
+        fell = ls.fell.bool()
+        terminated = fell | (success if cfg.terminate_on_success else torch.zeros_like(success))
+        truncated = T.time_out(self.episode_steps, self.max_episode_steps, terminated)
+        gravity_b = ls.frames[:, -1, PROPRIO_SLICES["gravity_b"]]
+        ctx = RewardContext(
+            complete=success & ~fell,
+            fell=fell,
+            collided=ls.collided.bool(),
+            d_euc=d_euc,
+            d_euc_best=self.d_euc_best,
+            d_euc0=self.d_euc0,
+            d_cell=d_cell,
+            d_cell_best=self.d_cell_best,
+            d_cell0=self.d_cell0,
+            yaw_error=yaw_err,
+            reachable=reachable,
+            cmd=cmd,
+            cmd_prev=cmd_prev,
+            raw_action=raw,
+            a_max=self.a_max,
+            lin_vel_b=ls.lin_vel_b,
+            ang_vel_b=ls.ang_vel_b,
+            gravity_b=gravity_b,
+            joint_acc=ls.joint_acc,
+            torques=ls.torques,
+        )
+        # bookkeeping after the context captured the previous bests (progress pays once)
+        self.d_euc, self.d_cell = d_euc, d_cell
+        self.d_euc_best = torch.minimum(self.d_euc_best, d_euc)
+        self.d_cell_best = torch.minimum(self.d_cell_best, d_cell)
+        self.min_distance = torch.minimum(self.min_distance, d_euc)
+        self.path_length += torch.linalg.vector_norm(xy_l - self._prev_xy_l, dim=-1)
+        self._prev_xy_l = xy_l
+        self.any_collision |= ctx.collided
+        self.reachable = reachable
+        self._success = success
+        O.mark_explored(self.explored, xy_l, self._map_cell, self._explore_offsets)
+        self._last = ls
+        return ctx, (terminated, truncated)
+
+    def _finish(
+        self,
+        ids: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor,
+        ctx: RewardContext,
+    ) -> dict[str, torch.Tensor]:
+        """Episode records of the envs ``ids`` that ended; updates the curricula."""
+        report = ids[self.active[ids]] if ids.numel() else ids
+        succ = self._success[report] & ~ctx.fell[report]
+        steps = self.episode_steps[report].float()
+        progress = 1.0 - self.d_cell_best[report] / torch.clamp(self.d_cell0[report], min=1e-6)
+        episode = {
+            "success": succ.float(),
+            "fell": ctx.fell[report].float(),
+            "timeout": truncated[report].float(),
+            "duration_s": steps * self.step_dt,
+            "arrival_time_s": torch.where(
+                succ, steps * self.step_dt, torch.full_like(steps, self.cfg.episode_length_s)
+            ),
+            "collided": self.any_collision[report].float(),
+            "final_distance": ctx.d_euc[report],
+            "min_distance": self.min_distance[report],
+            "initial_distance": self.d_euc0[report],
+            "path_length": self.path_length[report],
+            "progress": progress.clamp(0.0, 1.0),
+            "level": self.world.tile_levels[self.tile[report]],
+            "maze": self.world.tile_is_maze[self.tile[report]].float(),
+            "return_sparse": self.returns["sparse"][report],
+            "return_dense": self.returns["dense"][report],
+            "episode_index": self.episode_index[report].float(),
+        }
+        if self._episodes is None and report.numel():
+            self.terrain_curriculum.update(report, succ, episode["progress"])
+            self.goal_curriculum.update(succ)
+        return episode
+
+    # ------------------------------------------------------------------ observations
+    def _update_base_state(self, ls: Any) -> None:
+        """Privileged base state after a step; reset envs stand still at their spawn."""
+        if ls is not None:
+            self.base_pos_w = ls.base_pos_w
+            self.base_rot_w = ls.base_rot_w
+            self.base_yaw = ls.yaw
+            self.lin_vel_b = ls.lin_vel_b
+            self.foot_contacts = ls.contacts.bool()
+
+    def _place_at_spawn(self, ids: torch.Tensor) -> None:
+        """Base state of freshly reset envs ``ids``: standing at the spawn pose, at rest."""
+        if ids.numel() == 0:
+            return
+        for name in ("base_pos_w", "base_rot_w", "base_yaw", "lin_vel_b", "foot_contacts"):
+            setattr(self, name, getattr(self, name).clone())
+        spawn = self.spawn_l[ids]
+        xy_w = self.world.to_world(self.tile[ids], spawn[:, :2])
+        z = torch.full_like(xy_w[:, :1], self._stand_height)
+        self.base_pos_w[ids] = torch.cat([xy_w, z], dim=-1)
+        c, s = torch.cos(spawn[:, 2]), torch.sin(spawn[:, 2])
+        rot = torch.zeros((ids.numel(), 3, 3), device=self.device)
+        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+        self.base_rot_w[ids] = rot
+        self.base_yaw[ids] = spawn[:, 2]
+        self.lin_vel_b[ids] = 0.0
+        self.foot_contacts[ids] = True
+
+    def _observe(self, reset_ids: torch.Tensor, ls: Any) -> dict[str, torch.Tensor]:
+        """Assemble every observation group; envs ``reset_ids`` get fresh, repeated histories."""
+        from guide.sensors import preprocess_depth
+
+        cfg = self.cfg
+        self._update_base_state(ls)
+        self._place_at_spawn(reset_ids)
+        depth_m = self.renderer.render(self.base_pos_w, self.base_rot_w, self.tile)
+        depth = preprocess_depth(depth_m, cfg.camera, self.depth_noise)
+        if ls is None:  # full reset: every history is the first frame repeated
+            frame = self.locomotion.observe(self.episode_steps.float() * self.step_dt)
+            prop_low = frame[:, None].repeat(1, cfg.prop_low_frames, 1)
+            prop_high = frame[:, None].repeat(1, cfg.prop_high_frames, 1)
+            depth_hist = depth[:, None].repeat(1, cfg.depth_frames, 1, 1)
+        else:
+            prop_high = ls.frames[:, -cfg.prop_high_frames :].clone()
+            prop_low = O.push_frame(self._obs["prop_low"], ls.frames[:, -1])
+            depth_hist = O.push_frame(self._obs["depth"], depth)
+            if reset_ids.numel():
+                frame = self.locomotion.observe(self.episode_steps.float() * self.step_dt)
+                f = frame[reset_ids, None]
+                prop_low[reset_ids] = f.expand(-1, cfg.prop_low_frames, -1)
+                prop_high[reset_ids] = f.expand(-1, cfg.prop_high_frames, -1)
+                depth_hist[reset_ids] = depth[reset_ids, None].expand(-1, cfg.depth_frames, -1, -1)
+        xy_l = self.world.to_tile(self.tile, self.base_pos_w[:, :2])
+        goal_b = O.relative_pose(self.goal_l[:, :2], self.goal_l[:, 2], xy_l, self.base_yaw)
+        spawn_b = O.relative_pose(self.spawn_l[:, :2], self.spawn_l[:, 2], xy_l, self.base_yaw)
+        los = O.line_of_sight(
+            self._occ, self.tile, xy_l, self.goal_l[:, :2], self.world.resolution, cfg.los_samples
+        )
+        reachable = (torch.linalg.vector_norm(goal_b[:, :2], dim=-1) < cfg.reward.sigma_soft) & los
+        critic_vec = O.critic_vector(
+            prop_low[:, -1],
+            self.lin_vel_b,
+            reachable,
+            goal_b,
+            spawn_b,
+            self.a_max,
+            self.da_max,
+            self.foot_contacts,
+        )
+        maps = torch.stack([self.world.critic_maps[self.tile], self.explored], dim=1)
+        return {
+            "prop_low": prop_low,
+            "prop_high": prop_high,
+            "depth": depth_hist,
+            "goal0": self.goal0.clone(),
+            "critic_vec": critic_vec,
+            "critic_maps": maps,
+            "vel_b": self.lin_vel_b.clone(),
+            "goal_b": goal_b,
+            "spawn_b": spawn_b,
+        }
+
+    def _log(self, n_invalid: int) -> dict[str, float]:
+        cur = self.terrain_curriculum
+        out = {
+            "curriculum/terrain_level": cur.mean_level()
+            if self._episodes is None
+            else float(self.world.tile_levels[self.tile].mean()),
+            "curriculum/goal_distance_max": self.goal_curriculum.high,
+            "curriculum/goal_success_rate": self.goal_curriculum.last_rate,
+            "invalid_actions": float(n_invalid),
+        }
+        return out

@@ -1,0 +1,249 @@
+"""NavEnv end to end on the smoke preset: shapes, determinism, episodes, rewards, errors."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from guide.config.base import ConfigError
+from guide.envs import EpisodeSpec, make_env
+
+N = 4
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make_env("smoke", num_envs=N, seed=0)
+
+
+def drive_to_goal(obs: dict[str, torch.Tensor], gain: float = 1.5) -> torch.Tensor:
+    """Scripted policy on the privileged goal_b: P-control of position and heading."""
+    g = obs["goal_b"]
+    return torch.stack([gain * g[:, 0], gain * g[:, 1], gain * g[:, 2]], dim=-1)
+
+
+def test_shapes_and_dtypes(env):
+    obs = env.reset()
+    assert set(obs) == set(env.obs_shapes)
+    expected = {
+        "prop_low": (10, 46),
+        "prop_high": (20, 46),
+        "depth": (8, 30, 43),
+        "goal0": (3,),
+        "critic_vec": (66,),
+        "critic_maps": (2, 60, 60),
+        "vel_b": (3,),
+        "goal_b": (3,),
+        "spawn_b": (3,),
+    }
+    assert env.obs_shapes == expected
+    for key, shape in expected.items():
+        assert obs[key].shape == (N, *shape), key
+        assert obs[key].dtype == torch.float32, key
+    assert env.step_dt == pytest.approx(0.1) and env.reward_groups == ("sparse", "dense")
+    obs, rew, term, trunc, extras = env.step(torch.zeros(N, 3))
+    assert set(rew) == {"sparse", "dense"} and all(r.shape == (N,) for r in rew.values())
+    assert term.dtype == torch.bool and trunc.dtype == torch.bool and term.shape == (N,)
+    assert torch.equal(extras["time_outs"], trunc)
+    assert all(v.shape == (N,) for v in extras["terms"].values())
+    # histories: prop_high's last frame is prop_low's last; depth in [-0.5, 0.5]
+    assert torch.equal(obs["prop_high"][:, -1], obs["prop_low"][:, -1])
+    assert obs["depth"].min() >= -0.5 and obs["depth"].max() <= 0.5
+    # the terms sum to the groups
+    dense = sum(
+        v
+        for k, v in extras["terms"].items()
+        if k not in ("position_reaching", "heading_reaching", "bad_termination")
+    )
+    torch.testing.assert_close(rew["dense"], dense)
+
+
+def test_reset_fills_histories_with_first_frame(env):
+    obs = env.reset()
+    for key in ("prop_low", "prop_high", "depth"):
+        first = obs[key][:, :1]
+        assert torch.equal(obs[key], first.expand_as(obs[key])), key
+    # spawn_b is zero at the spawn, goal_b equals goal0 before any motion
+    torch.testing.assert_close(obs["spawn_b"], torch.zeros(N, 3), atol=1e-5, rtol=0)
+    torch.testing.assert_close(obs["goal_b"], obs["goal0"], atol=1e-5, rtol=0)
+
+
+def test_random_rollout_finite_on_both_kinds():
+    env = make_env("smoke", num_envs=6, seed=3, **{"episode_length_s": 4.0})
+    assert bool(env.world.tile_is_maze.any()) and bool((~env.world.tile_is_maze).any())
+    kinds = set(env.world.tile_is_maze[env.tile].tolist())
+    assert kinds == {True, False}
+    g = torch.Generator().manual_seed(0)
+    obs = env.reset()
+    ended = 0
+    for _ in range(120):
+        action = torch.randn(6, 3, generator=g) * 1.5
+        obs, rew, term, trunc, extras = env.step(action)
+        for key, v in obs.items():
+            assert torch.isfinite(v).all(), key
+        for key, v in rew.items():
+            assert torch.isfinite(v).all(), key
+        for key, v in extras["terms"].items():
+            assert torch.isfinite(v).all(), key
+        ended += int((term | trunc).sum())
+        for key, v in extras["episode"].items():
+            assert v.shape == (int((term | trunc).sum()),) and torch.isfinite(v).all(), key
+    assert ended >= 6  # 4 s episodes over 12 s: everyone finished at least once
+
+
+def test_same_seed_same_first_rollout():
+    def rollout(seed):
+        env = make_env("smoke", num_envs=3, seed=seed)
+        g = torch.Generator().manual_seed(1)
+        out = [env.reset()]
+        rewards = []
+        for _ in range(8):
+            obs, rew, *_ = env.step(torch.randn(3, 3, generator=g))
+            out.append(obs)
+            rewards.append(rew["dense"])
+        return out, torch.stack(rewards)
+
+    a, ra = rollout(0)
+    b, rb = rollout(0)
+    c, _ = rollout(1)
+    for oa, ob in zip(a, b):
+        for key in oa:
+            assert torch.equal(oa[key], ob[key]), key
+    assert torch.equal(ra, rb)
+    assert not torch.equal(a[0]["goal0"], c[0]["goal0"])
+
+
+def empty_episode(spawn, goal, **kw):
+    return EpisodeSpec("empty", 0.0, 7, spawn, goal, **kw)
+
+
+def test_goal0_constant_while_goal_b_changes():
+    env = make_env(
+        "smoke", num_envs=1, seed=0, episodes=[empty_episode((3.0, 6.0, 0.0), (9.0, 6.0, 0.5))]
+    )
+    obs = env.observations()
+    goal0, goal_b0 = obs["goal0"].clone(), obs["goal_b"].clone()
+    torch.testing.assert_close(goal0, torch.tensor([[6.0, 0.0, 0.5]]), atol=1e-5, rtol=0)
+    for _ in range(15):
+        obs, *_ = env.step(torch.tensor([[0.8, 0.0, 0.0]]))
+        assert torch.equal(obs["goal0"], goal0)
+    assert float(obs["goal_b"][0, 0]) < float(goal_b0[0, 0]) - 0.5  # walked > 0.5 m towards it
+    assert float(obs["spawn_b"][0, 0]) < -0.5  # the spawn is now behind
+
+
+def test_scripted_policy_reaches_goal_and_gets_sparse_reward():
+    env = make_env(
+        "smoke", num_envs=1, seed=0, episodes=[empty_episode((3.0, 5.0, 0.0), (6.0, 6.0, 0.3))]
+    )
+    obs = env.observations()
+    sparse_total, ended = 0.0, None
+    for _ in range(150):
+        obs_prev = obs
+        obs, rew, term, trunc, extras = env.step(drive_to_goal(obs_prev))
+        sparse_total += float(rew["sparse"][0])
+        if bool(term[0] | trunc[0]):
+            ended = (bool(term[0]), extras)
+            break
+    assert ended is not None and ended[0], "the scripted policy should terminate with success"
+    ep = ended[1]["episode"]
+    assert float(ep["success"][0]) == 1.0 and float(ep["final_distance"][0]) < 0.2
+    assert float(ep["collided"][0]) == 0.0 and float(ep["episode_index"][0]) == 0
+    # position and heading reaching: 3 / (1 + (d / 0.5)^2) + 1.5 / (1 + (psi / 0.5)^2) > 3.9
+    assert sparse_total > 3.9
+    assert float(ended[1]["terms"]["position_reaching"][0]) > 2.5
+    assert env.episodes_finished
+
+
+def test_driving_into_a_wall_collides_and_is_penalized():
+    # the border wall is at x = 11.9 m; the footprint reaches 0.31 m ahead of the base
+    env = make_env(
+        "smoke", num_envs=1, seed=0, episodes=[empty_episode((10.6, 6.0, 0.0), (3.0, 6.0, 0.0))]
+    )
+    collided, penalty = False, 0.0
+    for _ in range(40):
+        obs, rew, term, trunc, extras = env.step(torch.tensor([[1.0, 0.0, 0.0]]))
+        if bool(extras["terms"]["collision"][0] < 0):
+            collided = True
+            penalty = float(extras["terms"]["collision"][0])
+            break
+    assert collided and penalty == pytest.approx(-50.0)
+    assert float(env.world.to_tile(env.tile, env.base_pos_w[:, :2])[0, 0]) < 11.9 - 0.25
+
+
+def test_timeout_is_truncation_not_termination():
+    env = make_env("smoke", num_envs=2, seed=0, episode_length_s=1.0)
+    env.reset()
+    for k in range(10):
+        obs, rew, term, trunc, extras = env.step(torch.zeros(2, 3))
+        if k < 9:
+            assert not bool(trunc.any())
+    assert bool(trunc.all()) and not bool(term.any())
+    assert torch.equal(extras["time_outs"], trunc)
+    assert extras["episode"]["timeout"].tolist() == [1.0, 1.0]
+    assert extras["episode"]["duration_s"].tolist() == pytest.approx([1.0, 1.0])
+    # the returned observation is the new episode's first one
+    assert torch.all(obs["prop_low"][:, -1, 0] == 0.0)
+
+
+def test_progress_never_pays_twice():
+    env = make_env(
+        "smoke", num_envs=1, seed=0, episodes=[empty_episode((3.0, 6.0, 0.0), (9.0, 6.0, 0.0))]
+    )
+    total = 0.0
+    plan = [0.8] * 12 + [-0.8] * 12 + [0.8] * 12
+    for vx in plan:
+        _, _, term, trunc, extras = env.step(torch.tensor([[vx, 0.0, 0.0]]))
+        total += float(extras["terms"]["euclidean_progress"][0])
+        assert float(extras["terms"]["euclidean_progress"][0]) >= 0.0
+    d0, best = float(env.d_euc0[0]), float(env.d_euc_best[0])
+    assert total == pytest.approx(60.0 * (d0 - best) / d0, rel=1e-4, abs=1e-4)
+    assert best < d0 - 0.5
+
+
+def test_bad_actions_raise_or_are_zeroed():
+    env = make_env("smoke", num_envs=3, seed=0)
+    env.reset()
+    with pytest.raises(ValueError, match=r"shape \(3, 3\)"):
+        env.step(torch.zeros(2, 3))
+    with pytest.raises(ValueError, match=r"envs \[1\]"):
+        env.step(torch.tensor([[0.0, 0.0, 0.0], [float("nan"), 0.0, 0.0], [0.1, 0.0, 0.0]]))
+    state = env.cmd.clone()
+    with pytest.raises(ValueError, match=r"envs \[0, 2\]"):
+        env.step(torch.tensor([[float("inf"), 0, 0], [0.0, 0, 0], [0, float("-inf"), 0]]))
+    assert torch.equal(env.cmd, state) and int(env.episode_steps.max()) == 0  # state untouched
+
+    zero = make_env("smoke", num_envs=3, seed=0, invalid_action="zero")
+    zero.reset()
+    obs, rew, *_, extras = zero.step(torch.tensor([[float("nan"), 0, 0], [0.2, 0, 0], [0.2, 0, 0]]))
+    assert extras["log"]["invalid_actions"] == 1.0 and zero.invalid_action_count == 1
+    assert torch.equal(zero.cmd[0], torch.zeros(3)) and float(zero.cmd[1, 0]) > 0
+    assert all(torch.isfinite(v).all() for v in obs.values())
+
+
+def test_bad_config_and_episode_errors():
+    with pytest.raises(ConfigError, match="valid env presets"):
+        make_env("nope")
+    with pytest.raises(ConfigError, match="no field"):
+        make_env("smoke", num_envs=1, not_a_field=1)
+    with pytest.raises(ValueError, match="kind"):
+        EpisodeSpec("lava", 0.0, 0, (1.0, 1.0, 0.0), (2.0, 2.0, 0.0))
+    with pytest.raises(ValueError, match="obstacle"):
+        make_env("smoke", num_envs=1, episodes=[empty_episode((0.02, 6.0, 0.0), (5.0, 5.0, 0.0))])
+
+
+def test_fixed_episodes_run_in_order_then_idle():
+    eps = [empty_episode((3.0, 6.0, 0.0), (3.5 + k, 6.0, 0.0)) for k in range(3)]
+    env = make_env("smoke", num_envs=2, seed=0, episodes=eps, episode_length_s=0.5)
+    seen = []
+    for _ in range(20):
+        _, rew, term, trunc, extras = env.step(torch.zeros(2, 3))
+        seen += extras["episode"]["episode_index"].long().tolist()
+        if env.episodes_finished:
+            break
+    assert sorted(seen) == [0, 1, 2] and env.episodes_finished
+    assert env.active.tolist() == [False, False]
+    _, rew, *_ = env.step(torch.zeros(2, 3))
+    assert float(rew["dense"].abs().sum()) == 0.0
+    assert math.isclose(float(env.world.tile_levels.max()), 0.0)
