@@ -280,3 +280,20 @@ def test_bad_input_errors():
         TerrainConfig(robot_radius=0.5)
     with pytest.raises(ConfigError, match="multiple of resolution"):
         TerrainConfig(size=12.01)
+
+
+def test_geodesic_path_follows_the_field():
+    lay = generate_layout("maze", 1.0, 3)
+    sg = lay.sample_spawn_goal(np.random.default_rng(1), 1, 6.0, 12.0)
+    path = lay.geodesic_path(sg.spawn[0], sg.goal[0])
+    np.testing.assert_allclose(path[0], sg.spawn[0])
+    np.testing.assert_allclose(path[-1], sg.goal[0])
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    assert steps.max() <= lay.resolution * math.sqrt(2) + 1e-9
+    # Its length is the geodesic distance, and it never crosses a wall or leaves the free space.
+    assert steps.sum() == pytest.approx(float(sg.distance[0]), abs=1e-3)
+    assert lay.line_of_sight(path[:-1], path[1:]).all()
+    assert lay.lookup(lay.free_mask(), path).all()
+    walled = layout_from_boxes([[5.95, 0.0, 6.05, 12.0, 0.0, 1.5]])
+    with pytest.raises(ValueError, match="not reachable"):
+        walled.geodesic_path(np.array([3.0, 6.0]), np.array([9.0, 6.0]))

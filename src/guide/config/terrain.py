@@ -34,7 +34,7 @@ class TerrainConfig:
     """Maze grid side (R = C) at level 1 [cells]; cell size = size / cells (1.5 m at 8)."""
     clutter_count_easy: int = 6
     """Number of clutter pieces (alleys, L-corners, pillars) attempted at level 0."""
-    clutter_count_hard: int = 26
+    clutter_count_hard: int = 36
     """Number of clutter pieces attempted at level 1 (density rises linearly with level)."""
     clutter_weights: tuple[float, float, float] = (0.3, 0.35, 0.35)
     """Relative frequency of (alley, L-corner, pillar) pieces."""

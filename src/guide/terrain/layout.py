@@ -221,6 +221,46 @@ class Layout:
         """Geodesic distance [m] between two tile points (``inf`` if unreachable)."""
         return float(self.lookup(self.distance_field(b_xy, radius), np.asarray(a_xy)))
 
+    def geodesic_path(
+        self,
+        start_xy: np.ndarray,
+        goal_xy: np.ndarray,
+        radius: float | None = None,
+        resolution: float | None = None,
+    ) -> np.ndarray:
+        """Shortest grid path ``(P, 2)`` tile xy [m] from ``start_xy`` to ``goal_xy`` on the free
+        space inflated by ``radius``: steepest descent on :meth:`distance_field` over the graph's
+        moves (8 neighbours, no corner cutting), through cell centres, starting and ending
+        exactly at the given points; a start or goal in the inflation margin joins its nearest
+        free cell. Raises ValueError when the goal is unreachable from the start."""
+        g = self.graph(radius, resolution)
+        res = g.resolution
+        start = np.asarray(start_xy, dtype=np.float64).reshape(2)
+        goal = np.asarray(goal_xy, dtype=np.float64).reshape(2)
+        f = self.distance_field(goal, radius, res, extend=False)
+        cell = self.xy_to_cell(start, res)
+        if g.num_nodes:
+            cell = g.nearest_free(cell)
+        if not np.isfinite(f[cell[0], cell[1]]):
+            raise ValueError(f"goal {goal.tolist()} is not reachable from {start.tolist()}")
+        padded = np.pad(f, 1, constant_values=np.inf)
+        steps = np.array([(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj])
+        cells = [cell]
+        for _ in range(f.size):
+            c = cells[-1] + 1  # padded coordinates
+            vals = padded[c[0] + steps[:, 0], c[1] + steps[:, 1]]
+            # A diagonal move needs both orthogonal cells free (as in the graph).
+            corner = np.isfinite(padded[c[0] + steps[:, 0], c[1]]) & np.isfinite(
+                padded[c[0], c[1] + steps[:, 1]]
+            )
+            vals = np.where(corner, vals, np.inf)
+            k = int(np.argmin(vals))
+            if not vals[k] < padded[c[0], c[1]]:
+                break
+            cells.append(cells[-1] + steps[k])
+        pts = self.cell_center(np.array(cells), res)
+        return np.concatenate([start[None], pts, goal[None]])
+
     # ------------------------------------------------------------------ maze cell graph
     def _require_maze(self, what: str) -> tuple[int, int]:
         if self.maze_shape is None:
