@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from guide.config.base import ConfigError
+from guide.config.base import ConfigError, select
+from guide.config.env import ENV_PRESETS, EnvConfig
+from guide.config.networks import NETWORK_PRESETS, VARIANTS, NetworkConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,3 +122,78 @@ class RunnerConfig:
                 "runner.save_interval and runner.log_interval must be >= 1, runner.keep_interval "
                 f">= 0; got {self.save_interval}, {self.log_interval}, {self.keep_interval}"
             )
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run: env + network + PPO + runner + ablation variant + seed."""
+
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    """The navigation env (terrain, sensors, locomotion, rewards, curricula)."""
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    """Widths and depths of the GUIDE actor-critic."""
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    """PPO hyper-parameters (paper Table 3)."""
+    runner: RunnerConfig = dataclasses.field(default_factory=RunnerConfig)
+    """Run length, devices, checkpoints and logging."""
+    variant: str = "full"
+    """Ablation variant, a name of ``guide.config.networks.VARIANTS``."""
+    seed: int = 0
+    """Run seed: env layouts and episodes, initial weights, action noise, mini-batch order
+    (rank ``r`` of a distributed run uses ``seed + r`` for its env shard and noise)."""
+    preset: str = "custom"
+    """Name of the ``TRAIN_PRESETS`` entry this config was made from (run names, reports)."""
+
+    def __post_init__(self) -> None:
+        select(VARIANTS, self.variant, "variant")
+
+
+_SMOKE_NET = dataclasses.replace(
+    NETWORK_PRESETS["small"],
+    prop_dim=16,
+    prop_heads=2,
+    prop_gru_dim=16,
+    anchor_hidden=(16,),
+    depth_channels=(4, 8, 8),
+    depth_dim=16,
+    depth_heads=2,
+    spatial_gru_dim=16,
+    actor_hidden=(32,),
+    critic_hidden=(32,),
+    critic_vec_dim=16,
+    map_channels=(4, 8),
+    map_dim=16,
+)
+
+TRAIN_PRESETS: dict[str, TrainConfig] = {
+    # seconds: tests and CLI checks
+    "smoke": TrainConfig(
+        env=ENV_PRESETS["smoke"],
+        network=_SMOKE_NET,
+        ppo=PPOConfig(num_steps=8, num_epochs=1, num_mini_batches=2),
+        runner=RunnerConfig(num_envs=4, iterations=2, save_interval=1, progress=False),
+        preset="smoke",
+    ),
+    # a 2-core laptop run of about an hour
+    "cpu": TrainConfig(
+        env=ENV_PRESETS["cpu"],
+        network=NETWORK_PRESETS["small"],
+        ppo=PPOConfig(),
+        runner=RunnerConfig(num_envs=64, iterations=400, save_interval=10),
+        preset="cpu",
+    ),
+    # the paper's scale: 2,048 envs on one GPU, Table 3 hyper-parameters
+    "paper": TrainConfig(
+        env=ENV_PRESETS["paper"],
+        network=NETWORK_PRESETS["paper"],
+        ppo=PPOConfig(),
+        runner=RunnerConfig(num_envs=2048, iterations=20000, device="cuda", save_interval=100),
+        preset="paper",
+    ),
+}
+"""Named training runs; ``select(TRAIN_PRESETS, name, "preset")``."""
+
+
+def get_train_config(name: str) -> TrainConfig:
+    """The preset ``name``; an unknown name raises ConfigError listing the valid ones."""
+    return select(TRAIN_PRESETS, name, "preset")

@@ -10,6 +10,7 @@ the checkpoint, so a resumed run continues exactly as the uninterrupted one woul
 
 from __future__ import annotations
 
+import inspect
 import json
 import logging
 import math
@@ -138,8 +139,13 @@ class Runner:
             raise ConfigError(
                 f"ppo.num_mini_batches ({ppo.num_mini_batches}) exceeds num_envs ({self.num_envs})"
             )
-        torch.manual_seed(self.seed + self.dist.rank)  # action sampling uses torch's generator
-        self.generator = torch.Generator().manual_seed(self.seed * 1000 + 17 + self.dist.rank)
+        rank = self.dist.rank
+        self.generator = torch.Generator().manual_seed(self.seed * 1000 + 17 + rank)
+        self.action_generator = torch.Generator(device=self.device)
+        self.action_generator.manual_seed(self.seed * 1000 + 29 + rank)
+        self._act_takes_generator = "generator" in inspect.signature(model.act).parameters
+        if not self._act_takes_generator:  # the policy samples from torch's global generator
+            torch.manual_seed(self.seed * 1000 + 29 + rank)
         self.dist.broadcast_module(model)
         self.ppo = PPO(model, ppo, adv_weights, self.dist, self.value_groups)
         self.storage = RolloutStorage(
@@ -186,7 +192,10 @@ class Runner:
 
         for _ in range(self.cfg.num_steps):
             obs = self.obs
-            out = self.model.act(obs, self.state)
+            if self._act_takes_generator:
+                out = self.model.act(obs, self.state, generator=self.action_generator)
+            else:
+                out = self.model.act(obs, self.state)
             values = self.model.value(obs)
             t0 = time.perf_counter()
             next_obs, rewards, terminated, truncated, extras = self.env.step(out.action)
@@ -271,13 +280,16 @@ class Runner:
 
     # -- checkpoints ----------------------------------------------------------------------------
 
+    def _generators(self) -> dict[str, torch.Generator]:
+        return {"minibatch": self.generator, "action": self.action_generator}
+
     def _rank_state(self) -> dict[str, Any]:
         env_state = None
         if hasattr(self.env, "state_dict"):
             env_state = self.env.state_dict()
         return _to_cpu(
             {
-                "rng": capture_rng({"minibatch": self.generator}),
+                "rng": capture_rng(self._generators()),
                 "env": env_state,
                 "obs": self.obs,
                 "state": self.state,
@@ -370,7 +382,7 @@ class Runner:
             )
             return
         rs = ranks[self.dist.rank]
-        restore_rng(rs["rng"], {"minibatch": self.generator})
+        restore_rng(rs["rng"], self._generators())
         if rs.get("env") is not None and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(_to_device(rs["env"], self.device))
             self.obs = _to_device(rs["obs"], self.device)

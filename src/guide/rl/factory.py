@@ -1,0 +1,99 @@
+"""Build the env, the model and the runner of a :class:`~guide.config.rl.TrainConfig`."""
+
+from __future__ import annotations
+
+import datetime
+import inspect
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from guide.config.base import from_dict, to_dict
+from guide.config.rl import TrainConfig
+from guide.rl.distributed import DistContext
+from guide.rl.runner import Runner
+
+__all__ = ["build_env", "build_model", "config_from_dict", "default_run_dir", "make_runner"]
+
+log = logging.getLogger(__name__)
+
+
+def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
+    """Rebuild a :class:`TrainConfig` from ``to_dict`` output (strict: unknown or missing
+    fields raise ConfigError naming them)."""
+    return from_dict(TrainConfig, data)
+
+
+def build_env(cfg: TrainConfig, num_envs: int, seed: int, device: str | torch.device) -> Any:
+    """The navigation env of ``cfg.env`` with ``num_envs`` envs on ``device``."""
+    try:
+        from guide.envs import make_env
+    except ImportError:  # the package exports only NavEnv
+        make_env = None
+    if make_env is not None and "cfg" in inspect.signature(make_env).parameters:
+        return make_env(cfg=cfg.env, num_envs=num_envs, seed=seed, device=str(device))
+    from guide.envs.nav_env import NavEnv
+
+    return NavEnv(cfg.env, num_envs=num_envs, seed=seed, device=device)
+
+
+def build_model(
+    cfg: TrainConfig, obs_shapes: Mapping[str, Sequence[int]], reward_groups: Sequence[str]
+) -> torch.nn.Module:
+    """A fresh ``GuideActorCritic`` for ``cfg.network`` / ``cfg.variant`` and the env's
+    observation shapes and reward groups (its critics are ``model.value_names``)."""
+    from guide.networks import GuideActorCritic
+
+    shapes = {k: tuple(int(x) for x in v) for k, v in obs_shapes.items()}
+    return GuideActorCritic(cfg.network, cfg.variant, shapes, tuple(reward_groups))
+
+
+def default_run_dir(cfg: TrainConfig) -> Path:
+    """``<runner.out>/<runner.run_name>`` or ``<out>/<preset>-<variant>-s<seed>-<UTC time>``."""
+    name = cfg.runner.run_name or (
+        f"{cfg.preset}-{cfg.variant}-s{cfg.seed}-"
+        f"{datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%d-%H%M%S')}"
+    )
+    return Path(cfg.runner.out) / name
+
+
+def make_runner(
+    cfg: TrainConfig,
+    run_dir: str | Path | None = None,
+    dist_ctx: DistContext | None = None,
+    device: str | torch.device | None = None,
+    env: Any = None,
+) -> Runner:
+    """Env shard (seed ``cfg.seed + rank``), model (same initial weights on every rank) and
+    :class:`Runner` of one training run.
+
+    Args:
+        cfg: the resolved run config (stored in every checkpoint).
+        run_dir: where rank 0 writes; None writes nothing.
+        dist_ctx: distributed context; device: overrides ``cfg.runner.device`` (torchrun picks
+            this rank's GPU); env: an already built env (benchmarks) instead of a new one.
+    """
+    ctx = dist_ctx or DistContext()
+    dev = torch.device(device if device is not None else cfg.runner.device)
+    if env is None:
+        env = build_env(cfg, cfg.runner.num_envs, cfg.seed + ctx.rank, dev)
+    # initial weights from the run seed only (then broadcast from rank 0 anyway)
+    fork_devices = [dev] if dev.type == "cuda" else []
+    with torch.random.fork_rng(devices=fork_devices):
+        torch.manual_seed(cfg.seed)
+        model = build_model(cfg, env.obs_shapes, env.reward_groups).to(dev)
+    value_groups = tuple(getattr(model, "value_names", env.reward_groups))
+    return Runner(
+        env,
+        model,
+        cfg.ppo,
+        cfg.runner,
+        seed=cfg.seed,
+        value_groups=value_groups,
+        run_dir=run_dir,
+        config_dict=to_dict(cfg),
+        dist_ctx=ctx,
+    )
