@@ -1,0 +1,56 @@
+"""``guide export --checkpoint CKPT --out policy.onnx``: a checkpoint's actor as one ONNX graph.
+
+Loads the policy with ``guide.rl.checkpoint.load_policy``, exports it with
+:func:`guide.deploy.export_onnx` (recurrent state as explicit inputs / outputs, metadata
+embedded, onnxruntime-vs-torch self-check) and prints a one-line summary. Run the result with
+``guide.deploy.GuidePolicyRunner``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="guide export",
+        description="Export a trained GUIDE actor to ONNX with embedded metadata.",
+    )
+    p.add_argument(
+        "--checkpoint", required=True, type=Path, help="checkpoint file from guide train"
+    )
+    p.add_argument("--out", required=True, type=Path, help="output .onnx file")
+    p.add_argument("--opset", type=int, default=17, help="ONNX opset (>= 17, default 17)")
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=1e-5,
+        help="max |onnxruntime - torch| allowed by the export self-check (default 1e-5)",
+    )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not args.checkpoint.is_file():
+        raise SystemExit(f"guide export: no checkpoint at {args.checkpoint}")
+    from guide.config.deploy import ExportConfig
+    from guide.deploy.export import export_onnx
+    from guide.rl.checkpoint import load_policy
+
+    model, cfg = load_policy(args.checkpoint, "cpu")
+    meta = export_onnx(
+        model, cfg, args.out, ExportConfig(opset=args.opset, parity_tolerance=args.tolerance)
+    )
+    size_kb = args.out.stat().st_size / 1024
+    print(
+        f"wrote {args.out} ({size_kb:.0f} KiB): variant {meta['variant']}, "
+        f"anchors {','.join(meta['anchors']['names']) or '-'}, "
+        f"{len(meta['state'])} state tensors, parity {meta['parity']['max_abs_diff']:.1e}, "
+        f"git {meta['git_hash'][:12]}{'+dirty' if meta['git_dirty'] else ''}"
+    )
+    return 0
