@@ -1,0 +1,255 @@
+"""Synthetic depth-sensor noise, seeded per env: Gaussian -> dropout -> quantization.
+
+Randomness is counter-based: every draw is a hash of ``(env seed, frame counter, pixel or
+region index)`` (Warp's PCG ``rand_init``), so the noise of a frame depends only on the env's
+seed and how many frames that env has seen — not on N, on thread splitting or on the device
+order — and there is no per-env Python loop. Each env's counter advances by one per call.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+import torch
+import warp as wp
+
+from guide.config.sensors import DepthNoiseConfig
+from guide.sensors._launch import launch_frames
+
+STAGES = ("gaussian", "dropout", "quantize")
+
+
+@wp.func
+def _frame_key(seed: int, counter: int):
+    st = wp.rand_init(seed, counter)
+    return wp.randi(st)
+
+
+@wp.kernel(enable_backward=False)
+def _dropout_rect_kernel(
+    env_seed: wp.array(dtype=wp.int32),
+    counter: wp.array(dtype=wp.int32),
+    env0: int,
+    regions: int,
+    prob: float,
+    height: int,
+    width: int,
+    hmin: int,
+    hmax: int,
+    wmin: int,
+    wmax: int,
+    rects: wp.array2d(dtype=wp.vec4i),
+):
+    tid = wp.tid()
+    k = tid // regions
+    r = tid - k * regions
+    n = env0 + k
+    st = wp.rand_init(_frame_key(env_seed[n], counter[n]), -1 - r)
+    active = wp.randf(st) < prob
+    h = wp.randi(st, hmin, hmax + 1)
+    w = wp.randi(st, wmin, wmax + 1)
+    y0 = wp.randi(st, 0, height - h + 1)
+    x0 = wp.randi(st, 0, width - w + 1)
+    if active:
+        rects[n, r] = wp.vec4i(y0, x0, y0 + h, x0 + w)
+    else:
+        rects[n, r] = wp.vec4i(0, 0, 0, 0)
+
+
+@wp.kernel(enable_backward=False)
+def _noise_kernel(
+    depth: wp.array2d(dtype=float),
+    env_seed: wp.array(dtype=wp.int32),
+    counter: wp.array(dtype=wp.int32),
+    rects: wp.array2d(dtype=wp.vec4i),
+    env0: int,
+    height: int,
+    width: int,
+    do_gauss: int,
+    sigma: float,
+    do_drop: int,
+    do_quant: int,
+    step: float,
+    far: float,
+    out: wp.array2d(dtype=float),
+):
+    # One thread per image row: the frame key, the row's dropout spans and one Box-Muller pair
+    # per two pixels are computed once, not per pixel.
+    tid = wp.tid()
+    k = tid // height
+    i = tid - k * height
+    n = env0 + k
+    st = wp.rand_init(_frame_key(env_seed[n], counter[n]), i)
+    row = i * width
+    inv_step = 1.0 / step
+    g1 = wp.float32(0.0)
+    for j in range(width):
+        d = depth[n, row + j]
+        if do_gauss != 0:
+            # Draw for every pixel (valid or not) so a pixel's noise does not depend on others.
+            if j % 2 == 0:
+                u1 = 1.0 - wp.randf(st)  # (0, 1]
+                u2 = wp.randf(st)
+                rad = wp.sqrt(-2.0 * wp.log(u1))
+                g0 = rad * wp.cos(6.283185307179586 * u2)
+                g1 = rad * wp.sin(6.283185307179586 * u2)
+                if d < far:
+                    d = d + sigma * g0
+            elif d < far:
+                d = d + sigma * g1
+        if do_quant != 0:
+            d = wp.floor(d * inv_step + 0.5) * step
+        out[n, row + j] = d
+    if do_drop != 0:
+        # Dropout comes before quantization: dropped pixels read quantize(far).
+        dropped = far
+        if do_quant != 0:
+            dropped = wp.floor(far * inv_step + 0.5) * step
+        for r in range(rects.shape[1]):
+            q = rects[n, r]
+            if i >= q[0] and i < q[2]:
+                for j in range(q[1], q[3]):
+                    out[n, row + j] = dropped
+
+
+def env_seeds(seed: int, num_envs: int) -> np.ndarray:
+    """Per-env 31-bit seeds ``(num_envs,)`` int32 derived from a run seed (SplitMix64)."""
+    mask = (1 << 64) - 1
+    z = (np.uint64(seed & mask) + np.arange(1, num_envs + 1, dtype=np.uint64) * np.uint64(
+        0x9E3779B97F4A7C15
+    ))  # fmt: skip
+    with np.errstate(over="ignore"):
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(33)).astype(np.int32)
+
+
+class DepthNoise:
+    """Per-env seeded depth noise for ``num_envs`` cameras.
+
+    Args:
+        cfg: noise parameters and stage switches.
+        num_envs: N, the number of frames each call receives.
+        seed: run seed; env ``i`` uses an independent stream derived from ``(seed, i)``.
+        device: torch device of the frames.
+        far: the camera's max range [m]; pixels at ``far`` are invalid (no Gaussian noise) and
+            dropout writes ``far``.
+        num_threads: CPU threads per launch (default ``min(os.cpu_count(), 2)``).
+    """
+
+    def __init__(
+        self,
+        cfg: DepthNoiseConfig,
+        num_envs: int,
+        seed: int,
+        device: torch.device | str = "cpu",
+        far: float = 5.0,
+        num_threads: int | None = None,
+    ) -> None:
+        if not isinstance(cfg, DepthNoiseConfig):
+            raise ValueError(f"cfg must be a DepthNoiseConfig, got {type(cfg).__name__}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        wp.init()
+        self.cfg = cfg
+        self.num_envs = int(num_envs)
+        self.seed = int(seed)
+        self.device = torch.device(device)
+        self.far = float(far)
+        self.env_seed = torch.as_tensor(env_seeds(self.seed, self.num_envs), device=self.device)
+        self.counter = torch.zeros(self.num_envs, dtype=torch.int32, device=self.device)
+        """``(N,)`` int32 frames seen per env (advance by one per call); part of the state."""
+        threads = num_threads if num_threads is not None else min(os.cpu_count() or 1, 2)
+        self.num_threads = 1 if self.device.type == "cuda" else max(1, int(threads))
+        self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
+        wp.load_module(__name__, device="cpu" if self.device.type == "cpu" else str(self.device))
+
+    def __del__(self) -> None:
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False)
+
+    def reseed(self, env_ids: torch.Tensor, seeds: torch.Tensor) -> None:
+        """Give envs ``env_ids (M,)`` new 31-bit ``seeds (M,)`` and restart their counters."""
+        self.env_seed[env_ids] = torch.as_tensor(seeds, device=self.device).to(torch.int32)
+        self.counter[env_ids] = 0
+
+    def __call__(self, depth: Any) -> Any:
+        """All enabled stages on ``depth (N, H, W)`` [m]; advances the counters."""
+        return self.apply(depth)
+
+    def apply(self, depth: Any, stages: Iterable[str] | None = None, advance: bool = True) -> Any:
+        """Noisy copy of ``depth``.
+
+        Args:
+            depth: ``(N, H, W)`` float z-depth [m] (torch tensor on ``device`` or numpy array).
+            stages: subset of ``("gaussian", "dropout", "quantize")`` to run (always in that
+                order); ``None`` = every stage enabled in the config. A stage disabled in the
+                config never runs.
+            advance: advance each env's frame counter afterwards (False re-draws the same
+                noise on the next call; used to show the stages of one frame).
+
+        Returns:
+            same type, shape and device as ``depth``, float32 [m].
+        """
+        is_np = isinstance(depth, np.ndarray)
+        x = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)) if is_np else depth
+        if not isinstance(x, torch.Tensor):
+            raise ValueError(f"depth must be a torch.Tensor or numpy array, got {type(depth)}")
+        if x.ndim != 3 or x.shape[0] != self.num_envs:
+            raise ValueError(f"depth must have shape ({self.num_envs}, H, W), got {tuple(x.shape)}")
+        want = set(STAGES if stages is None else stages)
+        if not want <= set(STAGES):
+            raise ValueError(f"unknown noise stages {sorted(want - set(STAGES))}; valid {STAGES}")
+        c = self.cfg
+        do_g = "gaussian" in want and c.gaussian and c.sigma > 0
+        do_d = "dropout" in want and c.dropout and c.dropout_regions > 0 and c.dropout_prob > 0
+        do_q = "quantize" in want and c.quantize
+        n, h, w = x.shape
+        x = x.to(device=self.device, dtype=torch.float32).contiguous().reshape(n, h * w)
+        out = torch.empty_like(x)
+        rects = (
+            self.dropout_rects(h, w)
+            if do_d
+            else torch.zeros((n, 1, 4), dtype=torch.int32, device=self.device)
+        )
+        rects_wp = wp.from_torch(rects, dtype=wp.vec4i)
+        seed_wp = wp.from_torch(self.env_seed, dtype=wp.int32)
+        cnt_wp = wp.from_torch(self.counter, dtype=wp.int32)
+        x_wp, out_wp = wp.from_torch(x), wp.from_torch(out)
+        launch_frames(
+            _noise_kernel, n, h,
+            lambda a: [x_wp, seed_wp, cnt_wp, rects_wp, a, h, w, int(do_g), float(c.sigma),
+                       int(do_d), int(do_q), float(c.quant_step), self.far, out_wp],
+            self.device, self._pool, self.num_threads,
+        )  # fmt: skip
+        if advance:
+            self.counter += 1
+        out = out.reshape(n, h, w)
+        return out.cpu().numpy() if is_np else out
+
+    def dropout_rects(self, height: int, width: int) -> torch.Tensor:
+        """The dropout rectangles the next call draws, ``(N, regions, 4)`` int32
+        ``[row0, col0, row1, col1)`` (all zero = inactive). For tests and figures."""
+        c = self.cfg
+        n, regions = self.num_envs, max(1, c.dropout_regions)
+        rects = torch.zeros((n, regions, 4), dtype=torch.int32, device=self.device)
+        hmin = max(1, round(c.dropout_min_frac * height))
+        hmax = min(height, max(hmin, round(c.dropout_max_frac * height)))
+        wmin = max(1, round(c.dropout_min_frac * width))
+        wmax = min(width, max(wmin, round(c.dropout_max_frac * width)))
+        rects_wp = wp.from_torch(rects, dtype=wp.vec4i)
+        seed_wp = wp.from_torch(self.env_seed, dtype=wp.int32)
+        cnt_wp = wp.from_torch(self.counter, dtype=wp.int32)
+        launch_frames(
+            _dropout_rect_kernel, n, regions,
+            lambda a: [seed_wp, cnt_wp, a, regions, float(c.dropout_prob), height, width,
+                       hmin, hmax, wmin, wmax, rects_wp],
+            self.device, None, 1,
+        )  # fmt: skip
+        return rects
