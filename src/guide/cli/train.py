@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         tyro.cli(TrainConfig, args=["--help"], prog="guide train")  # prints and exits
         return 0
     cfg, known = resolve_config(argv)
-    from guide.rl.checkpoint import load_checkpoint
+    from guide.rl.checkpoint import check_config, load_checkpoint
     from guide.rl.distributed import init_distributed
     from guide.rl.factory import default_run_dir, make_runner
     from guide.rl.runner import TrainingStopped
@@ -104,13 +104,12 @@ def main(argv: list[str] | None = None) -> int:
         holder = [str(run_dir)]
         dist.broadcast_object_list(holder, src=0)
         run_dir = Path(holder[0])
-    runner = make_runner(cfg, run_dir if ctx.is_main else None, ctx, device)
-    if known.resume:
+    ckpt = None
+    if known.resume:  # check before building anything: a mismatch names the differing fields
         ckpt = load_checkpoint(known.resume, device)
-        runner.config_dict = to_dict(cfg)
-        from guide.rl.checkpoint import check_config
-
-        check_config(ckpt["config"], runner.config_dict, ignore=("runner", "preset"))
+        check_config(ckpt["config"], to_dict(cfg), ignore=("runner", "preset"))
+    runner = make_runner(cfg, run_dir if ctx.is_main else None, ctx, device)
+    if ckpt is not None:
         runner.load(ckpt, strict_config=False)
         log.info("resumed %s at iteration %d", known.resume, runner.iteration)
     log.info(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import datetime
-import inspect
 import logging
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -29,15 +28,9 @@ def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
 
 def build_env(cfg: TrainConfig, num_envs: int, seed: int, device: str | torch.device) -> Any:
     """The navigation env of ``cfg.env`` with ``num_envs`` envs on ``device``."""
-    try:
-        from guide.envs import make_env
-    except ImportError:  # the package exports only NavEnv
-        make_env = None
-    if make_env is not None and "cfg" in inspect.signature(make_env).parameters:
-        return make_env(cfg=cfg.env, num_envs=num_envs, seed=seed, device=str(device))
-    from guide.envs.nav_env import NavEnv
+    from guide.envs import make_env
 
-    return NavEnv(cfg.env, num_envs=num_envs, seed=seed, device=device)
+    return make_env(cfg.env, num_envs=num_envs, seed=seed, device=str(device))
 
 
 def build_model(

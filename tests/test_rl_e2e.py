@@ -1,0 +1,58 @@
+"""End to end: ``guide train`` on the real env and network (smoke preset), resume, load_policy."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from guide.cli.train import main as train_main
+from guide.config.base import ConfigError
+from guide.config.rl import TrainConfig
+from guide.rl.checkpoint import CheckpointError, load_checkpoint, load_policy
+
+
+def test_train_resume_and_load_policy(tmp_path):
+    out = tmp_path / "runs"
+    args = ["--preset", "smoke", "--out", str(out), "--runner.run-name", "r", "--seed", "4"]
+    assert train_main(args + ["--iterations", "1", "--ppo.learning-rate", "5e-4"]) == 0
+    run = out / "r"
+    info = json.loads((run / "config.json").read_text())
+    assert info["config"]["ppo"]["learning_rate"] == 5e-4 and info["git_hash"]
+    assert list(run.glob("events.out.tfevents.*"))  # TensorBoard scalars
+    ckpt = load_checkpoint(run / "last.pt")
+    assert ckpt["iteration"] == 1
+    # resume continues the same run (its config from the checkpoint) up to iteration 2
+    assert train_main(["--resume", str(run / "last.pt"), "--iterations", "2"]) == 0
+    assert load_checkpoint(run / "last.pt")["iteration"] == 2
+    model, cfg = load_policy(run / "last.pt", "cpu")
+    assert isinstance(cfg, TrainConfig) and cfg.seed == 4 and cfg.preset == "smoke"
+    assert not model.training
+    obs_shapes = {k: tuple(v) for k, v in ckpt["meta"]["obs_shapes"].items()}
+    obs = {k: torch.zeros(2, *s) for k, s in obs_shapes.items()}
+    out_act = model.act(obs, model.initial_state(2, "cpu"), deterministic=True)
+    assert out_act.action.shape == (2, 3) and torch.isfinite(out_act.action).all()
+    # a resumed run with another architecture-defining field fails, naming it
+    with pytest.raises(CheckpointError, match=r"variant: checkpoint 'full' != run 'no-target'"):
+        train_main(
+            [
+                "--resume",
+                str(run / "last.pt"),
+                "--preset",
+                "smoke",
+                "--seed",
+                "4",
+                "--variant",
+                "no-target",
+                "--ppo.learning-rate",
+                "5e-4",
+            ]
+        )
+
+
+def test_unknown_preset_and_variant_list_valid_ones():
+    with pytest.raises(ConfigError, match="valid presets: cpu, paper, smoke"):
+        train_main(["--preset", "fast"])
+    with pytest.raises(ConfigError, match="valid variants: full, .*single-critic"):
+        train_main(["--preset", "smoke", "--variant", "nope"])
