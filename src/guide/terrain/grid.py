@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 
 _EPS = 1e-9
 
@@ -128,16 +128,25 @@ class GridGraph:
         else:
             self.nearest = None
         self._margin: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._components: np.ndarray | None = None
 
-    def distances_from_cell(self, cell: tuple[int, int]) -> np.ndarray:
+    def components(self) -> np.ndarray:
+        """Connected-component label ``(num_nodes,) int32`` of every free cell (node order)."""
+        if self._components is None:
+            self._components = connected_components(self.matrix, directed=False)[1]
+        return self._components
+
+    def distances_from_cell(self, cell: tuple[int, int], limit: float = np.inf) -> np.ndarray:
         """Geodesic distance [m] from free cell ``(i, j)`` to every cell, ``(H, W)`` float32;
-        ``inf`` on non-free and unreachable cells."""
+        ``inf`` on non-free and unreachable cells and beyond ``limit`` [m] (the search stops
+        there, which makes short ranges cheap)."""
         h, w = self.shape
         out = np.full(h * w, np.inf, dtype=np.float32)
         n = self.node[cell]
         if n < 0:
             raise ValueError(f"cell {cell} is not free")
-        out[self.flat_cells] = dijkstra(self.matrix, directed=False, indices=int(n))
+        # The matrix is already symmetric: directed=True skips scipy's per-call symmetrising.
+        out[self.flat_cells] = dijkstra(self.matrix, directed=True, indices=int(n), limit=limit)
         return out.reshape(h, w)
 
     def nearest_free(self, cells: np.ndarray) -> np.ndarray:

@@ -374,28 +374,47 @@ class Layout:
             raise ValueError(
                 f"{self.kind} layout (seed {self.seed}) has no cell with {need} m clearance"
             )
+        # Upper bound per connected component on any candidate pair's distance: 2 x the
+        # largest distance seen from one of its cells (triangle inequality). Cached, so an
+        # impossible range fails fast and goals are only drawn where the range can fit.
+        comp = g.components()[g.node[cells[:, 0], cells[:, 1]]]
+        key = ("span", res, r, need)
+        if key not in self._cache:
+            self._cache[key] = np.full(int(comp.max()) + 1, np.inf)
+        bound = self._cache[key]
         spawn = np.zeros((n, 2))
         goal = np.zeros((n, 2))
         dist = np.zeros(n, dtype=np.float32)
         longest = 0.0
         for k in range(n):
+            found = False
             for _ in range(self.config.spawn_goal_tries):
-                gc = cells[rng.integers(len(cells))]
-                d = g.distances_from_cell((int(gc[0]), int(gc[1])))
+                usable = np.flatnonzero(bound[comp] >= min_dist)
+                if len(usable) == 0:  # no component can hold a pair this far apart
+                    longest = max(longest, float(bound.max()) / 2)
+                    break
+                gi = usable[rng.integers(len(usable))]
+                gc = cells[gi]
+                d = g.distances_from_cell((int(gc[0]), int(gc[1])), limit=float(max_dist) + res)
                 dc = d[cells[:, 0], cells[:, 1]]
-                finite = dc[np.isfinite(dc)]
-                longest = max(longest, float(finite.max()))
+                reach = float(dc[np.isfinite(dc)].max())
+                longest = max(longest, reach)
+                if np.isfinite(dc[comp == comp[gi]]).all():  # whole component searched
+                    bound[comp[gi]] = min(bound[comp[gi]], 2.0 * reach)
                 ok = np.flatnonzero((dc >= min_dist) & (dc <= max_dist))
                 if len(ok):
                     sc = cells[ok[rng.integers(len(ok))]]
                     spawn[k], goal[k] = self.cell_center(sc, res), self.cell_center(gc, res)
                     dist[k] = d[sc[0], sc[1]]
+                    found = True
                     break
-            else:
-                raise ValueError(
-                    f"cannot sample spawn/goal with geodesic distance in [{min_dist}, "
-                    f"{max_dist}] m on {self.kind} level {self.level} seed {self.seed}: the "
-                    f"longest distance found in {self.config.spawn_goal_tries} tries is "
-                    f"{longest:.2f} m (footprint radius {r} m); lower min_dist"
-                )
+            if not found:
+                self._raise_range(min_dist, max_dist, longest, r)
         return SpawnGoal(spawn, goal, dist)
+
+    def _raise_range(self, min_dist: float, max_dist: float, longest: float, r: float) -> None:
+        raise ValueError(
+            f"cannot sample spawn/goal with geodesic distance in [{min_dist}, {max_dist}] m on "
+            f"{self.kind} level {self.level} seed {self.seed}: the longest distance found is "
+            f"{longest:.2f} m (footprint radius {r} m); choose a range that fits the tile"
+        )
