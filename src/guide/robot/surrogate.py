@@ -1,0 +1,615 @@
+"""``SurrogateLocomotion``: a batched torch model of a tracking low-level locomotion controller.
+
+One policy step = ``substeps`` (20) sub-steps of ``dt`` (0.005 s); the low-level controller
+issues joint targets every ``control_decimation`` (4) sub-steps (50 Hz). Per step, vectorised
+over envs and sub-steps:
+
+1. **Base twist** (heading frame ``[vx, vy, wz]``): the per-env target ``gain * cmd + bias``
+   is tracked by a first-order lag (time constant ``tau``) with per-axis acceleration limits --
+   solved in closed form over the sub-steps -- plus Ornstein-Uhlenbeck tracking noise.
+2. **Pose**: yaw and world xy integrate the twist (explicit Euler, yaw of the previous sub-step).
+3. **Collisions**: the body footprint outline (torso + legs' reach, a rectangle of sample points)
+   is tested against the occupancy grid (envs far from obstacles are skipped via a clearance
+   field). Envs that would hit are re-simulated sub-step by sub-step: a move into an obstacle is
+   reduced to its free axis-aligned part (sliding), the blocked velocity component is removed
+   from the controller state, the step is flagged ``collided``, and an impact faster than
+   ``fall_impact_speed`` is a fall.
+4. **Body motion**: gait-induced roll (at the stepping frequency), pitch and height bobbing (at
+   twice it), plus low-passed tilt from the base acceleration; rotation matrices, angular velocity
+   from the Euler-angle rates.
+5. **Legs**: :class:`guide.robot.gait.TrotGait` plans world foot positions around the *actual*
+   base motion; joint positions are the IK of those feet from the actual base pose, joint
+   velocities and accelerations their finite differences. Torques follow a stance-load model
+   (weight and inertial force shared by the stance feet, mapped through the leg Jacobians) plus
+   leg inertia and joint friction. Joint targets at each 50 Hz tick extrapolate the joint motion
+   by one control period plus the PD error ``tau / kp`` the load needs.
+6. **Sensors**: IMU angular velocity (with a per-env bias and white noise), projected gravity
+   (noise), encoder positions and velocities (noise).
+
+Randomness is a pure function of ``(seed, global env id, episode index, sub-step counter)``:
+per-episode parameters come from an integer hash, per-sub-step noise is read from a seeded
+Gaussian table along a per-env, per-episode (offset, odd stride) walk. So a batch of envs gives
+exactly what each env gives alone (``env_id_offset`` names the envs of a shard), with no global
+RNG and no per-env Python loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import torch
+
+from guide.config.robot import LocomotionConfig
+from guide.robot import kinematics, lite3
+from guide.robot.backend import PROPRIO_DIM, PROPRIO_SLICES, LocomotionStep
+from guide.robot.collision import CollisionMap
+from guide.robot.gait import TrotGait
+
+log = logging.getLogger(__name__)
+
+_M32 = 0xFFFFFFFF
+_NOISE_ROWS = 1 << 16
+# noise table channels
+_CH_TWIST = slice(0, 3)
+_CH_GYRO = slice(3, 6)
+_CH_GRAV = slice(6, 9)
+_CH_Q = slice(9, 21)
+_CH_DQ = slice(21, 33)
+_NOISE_CHANNELS = 33
+# per-episode uniform draws
+_U_TAU, _U_LIN, _U_YAW, _U_GAIN, _U_BIAS, _U_GYRO, _U_PHASE, _U_OFF, _U_STRIDE = (
+    0,
+    1,
+    2,
+    slice(3, 6),
+    slice(6, 9),
+    slice(9, 12),
+    12,
+    13,
+    14,
+)
+_NUM_UNIFORMS = 15
+# collision candidates: which of (dx, dy, dyaw) each candidate keeps; index 1 / 2 are the slide
+# along the larger / smaller axis of the move
+_KEEP = torch.tensor(
+    [
+        [1, 1, 1],
+        [1, 0, 1],  # placeholder order, resolved per env (larger axis first)
+        [0, 1, 1],
+        [1, 1, 0],
+        [1, 0, 0],
+        [0, 1, 0],
+        [0, 0, 0],
+    ],
+    dtype=torch.bool,
+)
+
+
+def _mix32(x: torch.Tensor) -> torch.Tensor:
+    """32-bit integer hash (Wellons' ``lowbias32``-style) on int64 tensors holding [0, 2^32)."""
+    x = ((x >> 16) ^ x) * 0x45D9F3B & _M32
+    x = ((x >> 16) ^ x) * 0x45D9F3B & _M32
+    return (x >> 16) ^ x
+
+
+def _hash_uniform(key: torch.Tensor, count: int) -> torch.Tensor:
+    """``(M, count)`` uniforms in [0, 1) from int64 keys ``(M,)``; pure function of the key."""
+    j = torch.arange(count, device=key.device, dtype=torch.int64)
+    h = _mix32(key[:, None] ^ _mix32(j * 0x9E3779B1 & _M32 ^ 0x5BD1E995))
+    return (h.to(torch.float64) / 4294967296.0).to(torch.float32)
+
+
+def _lowpass_matrix(rho: float, k: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(L (K, K), P (K,))`` with ``x_k = P_k x_0 + sum_j L_kj u_j`` for
+    ``x_k = rho x_{k-1} + u_k`` (k = 1..K)."""
+    idx = torch.arange(k, device=device, dtype=torch.float32)
+    diff = idx[:, None] - idx[None, :]
+    mat = torch.where(diff >= 0, rho ** diff.clamp(min=0), torch.zeros((), device=device))
+    return mat, rho ** (idx + 1)
+
+
+class SurrogateLocomotion:
+    """Batched surrogate locomotion backend (implements ``LocomotionBackend``).
+
+    Args:
+        cfg: model parameters (``LocomotionConfig()`` if None).
+        num_envs: ``N``.
+        device: torch device.
+        seed: run seed; every random quantity derives from it.
+        collision: occupancy queries, or None for an open floor.
+        env_id_offset: global id of env 0 (a shard of a larger batch draws the same randomness
+            as the corresponding envs of the whole batch).
+    """
+
+    def __init__(
+        self,
+        cfg: LocomotionConfig | None,
+        num_envs: int,
+        device: torch.device | str,
+        seed: int,
+        collision: CollisionMap | None = None,
+        env_id_offset: int = 0,
+    ) -> None:
+        self.cfg = cfg = cfg or LocomotionConfig()
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.num_envs = n = int(num_envs)
+        self.device = dev = torch.device(device)
+        self.dt = cfg.dt
+        self.substeps = cfg.substeps
+        self.seed = int(seed)
+        if collision is not None and collision.num_envs != n:
+            raise ValueError(
+                f"collision.env_tile has {collision.num_envs} entries but num_envs is {n}"
+            )
+        self.collision = collision
+        self.gait = TrotGait(cfg.gait, dev)
+        f32 = dict(device=dev, dtype=torch.float32)
+        self._env_ids = torch.arange(n, device=dev, dtype=torch.int64) + int(env_id_offset)
+        gen = torch.Generator(device="cpu").manual_seed(self.seed)
+        self._noise = torch.randn(_NOISE_ROWS, _NOISE_CHANNELS, generator=gen).to(dev)
+        self._seed_key = int(_mix32(torch.tensor([self.seed & _M32])).item())
+        k = cfg.substeps
+        rho_ou = math.exp(-cfg.dt / cfg.twist_noise_tau)
+        self._ou_mat, self._ou_pow = _lowpass_matrix(rho_ou, k, dev)
+        ou_in = math.sqrt(1 - rho_ou**2)
+        self._ou_sigma = torch.tensor(
+            [cfg.twist_noise_lin * ou_in, cfg.twist_noise_lin * ou_in, cfg.twist_noise_yaw * ou_in],
+            **f32,
+        )
+        rho_tilt = math.exp(-cfg.dt / cfg.tilt_tau)
+        self._tilt_mat, self._tilt_pow = _lowpass_matrix(rho_tilt, k, dev)
+        self._tilt_in = 1 - rho_tilt
+        self._steps_k = torch.arange(1, k + 1, **f32)
+        self._footprint_b = self._footprint(dev)
+        self._footprint_radius = float(torch.linalg.vector_norm(self._footprint_b, dim=-1).max())
+        self._keep = _KEEP.to(dev)
+        self._default_q = kinematics.default_joint_pos(dev)
+        self._stand_h = self.gait.stand_height
+        # --- state
+        self.xy = torch.zeros(n, 2, **f32)
+        self.yaw = torch.zeros(n, **f32)
+        self.v_lag = torch.zeros(n, 3, **f32)
+        self.ou = torch.zeros(n, 3, **f32)
+        self.tilt = torch.zeros(n, 2, **f32)
+        self.roll_pitch = torch.zeros(n, 2, **f32)
+        self.height = torch.full((n,), self._stand_h, **f32)
+        self.gait_state = self.gait.initial_state(torch.zeros(n, 3, **f32))
+        self.q = self._default_q.expand(n, 12).clone()
+        self.dq = torch.zeros(n, 12, **f32)
+        self.tau = torch.zeros(n, 12, **f32)
+        self.q_target = self._default_q.expand(n, 12).clone()
+        self.step_count = torch.zeros(n, dtype=torch.int64, device=dev)
+        self.episode = torch.full((n,), -1, dtype=torch.int64, device=dev)
+        self.last_frame = torch.zeros(n, PROPRIO_DIM, **f32)
+        self.contacts = torch.ones(n, 4, dtype=torch.bool, device=dev)
+        # --- per-episode randomization
+        self.lag_a = torch.ones(n, 1, **f32)
+        self.acc_lim = torch.ones(n, 3, **f32)
+        self.gain = torch.ones(n, 3, **f32)
+        self.bias = torch.zeros(n, 3, **f32)
+        self.gyro_bias = torch.zeros(n, 3, **f32)
+        self.noise_off = torch.zeros(n, dtype=torch.int64, device=dev)
+        self.noise_stride = torch.ones(n, dtype=torch.int64, device=dev)
+        self.reset(torch.arange(n, device=dev), torch.zeros(n, 3, **f32))
+
+    # ------------------------------------------------------------------------------------------
+    def _footprint(self, dev: torch.device) -> torch.Tensor:
+        """``(P, 2)`` body-frame sample points on the outline of the footprint rectangle [m]."""
+        c = self.cfg
+        x0, x1 = c.footprint_x
+        w = c.footprint_half_width
+        nx = max(2, math.ceil((x1 - x0) / c.footprint_spacing) + 1)
+        ny = max(2, math.ceil(2 * w / c.footprint_spacing) + 1)
+        xs = torch.linspace(x0, x1, nx)
+        ys = torch.linspace(-w, w, ny)[1:-1]
+        pts = torch.cat(
+            [
+                torch.stack([xs, torch.full_like(xs, -w)], -1),
+                torch.stack([xs, torch.full_like(xs, w)], -1),
+                torch.stack([torch.full_like(ys, x0), ys], -1),
+                torch.stack([torch.full_like(ys, x1), ys], -1),
+            ]
+        )
+        return pts.to(dev)
+
+    def _episode_key(self, ids: torch.Tensor) -> torch.Tensor:
+        env = self._env_ids[ids]
+        key = _mix32((env * 0x27D4EB2F + self._seed_key) & _M32)
+        return _mix32(key ^ (self.episode[ids] * 0x165667B1 & _M32))
+
+    def reset(self, env_ids: torch.Tensor, pose_w: torch.Tensor) -> None:
+        """Place envs standing still at ``pose_w (M, 3) = [x, y, yaw]`` (world; m, rad).
+
+        Draws the per-episode randomization (lag, acceleration limits, gains, biases, gait
+        phase, noise stream) of those envs.
+        """
+        ids = torch.as_tensor(env_ids, device=self.device).to(torch.long).reshape(-1)
+        pose = torch.as_tensor(pose_w, device=self.device, dtype=torch.float32).reshape(-1, 3)
+        if pose.shape[0] != ids.shape[0]:
+            raise ValueError(f"pose_w must be ({ids.shape[0]}, 3), got {tuple(pose_w.shape)}")
+        if ids.numel() == 0:
+            return
+        if int(ids.min()) < 0 or int(ids.max()) >= self.num_envs:
+            raise ValueError(f"env_ids must be in [0, {self.num_envs - 1}]")
+        c = self.cfg
+        m = ids.shape[0]
+        self.episode[ids] += 1
+        u = _hash_uniform(self._episode_key(ids), _NUM_UNIFORMS)
+
+        def between(r: tuple[float, float], x: torch.Tensor) -> torch.Tensor:
+            return r[0] + (r[1] - r[0]) * x
+
+        tau = between(c.lag_tau, u[:, _U_TAU])
+        self.lag_a[ids] = torch.exp(-c.dt / tau)[:, None]
+        lin = between(c.lin_acc_max, u[:, _U_LIN])
+        self.acc_lim[ids] = torch.stack([lin, lin, between(c.yaw_acc_max, u[:, _U_YAW])], -1)
+        self.gain[ids] = 1 + c.gain_error * (2 * u[:, _U_GAIN] - 1)
+        bias_scale = torch.tensor([c.bias_lin, c.bias_lin, c.bias_yaw], device=self.device)
+        self.bias[ids] = bias_scale * (2 * u[:, _U_BIAS] - 1)
+        self.gyro_bias[ids] = c.gyro_bias * (2 * u[:, _U_GYRO] - 1)
+        self.noise_off[ids] = (u[:, _U_OFF] * _NOISE_ROWS).to(torch.int64) % _NOISE_ROWS
+        self.noise_stride[ids] = 2 * (u[:, _U_STRIDE] * (_NOISE_ROWS // 2)).to(torch.int64) + 1
+        zeros3 = torch.zeros(m, 3, device=self.device)
+        self.xy[ids] = pose[:, :2]
+        self.yaw[ids] = torch.atan2(torch.sin(pose[:, 2]), torch.cos(pose[:, 2]))
+        self.v_lag[ids] = zeros3
+        self.ou[ids] = zeros3
+        self.tilt[ids] = 0.0
+        self.roll_pitch[ids] = 0.0
+        self.height[ids] = self._stand_h
+        self.gait_state.assign(ids, self.gait.initial_state(pose, phase=u[:, _U_PHASE]))
+        q = self._default_q.expand(m, 12)
+        contacts = torch.ones(m, 4, dtype=torch.bool, device=self.device)
+        tau_j = self._stance_torques(
+            q,
+            torch.eye(3, device=self.device).expand(m, 3, 3),
+            torch.zeros(m, 3, device=self.device),
+            contacts,
+        )
+        self.q[ids] = q
+        self.dq[ids] = 0.0
+        self.tau[ids] = tau_j
+        self.q_target[ids] = q + tau_j / c.kp
+        self.contacts[ids] = contacts
+        self.step_count[ids] = 0
+        frame = torch.zeros(m, PROPRIO_DIM, device=self.device)
+        frame[:, PROPRIO_SLICES["ang_vel_b"]] = self.gyro_bias[ids]
+        frame[:, PROPRIO_SLICES["gravity_b"]] = torch.tensor([0.0, 0.0, -1.0], device=self.device)
+        frame[:, PROPRIO_SLICES["q"]] = q
+        frame[:, PROPRIO_SLICES["q_target_prev"]] = self.q_target[ids]
+        self.last_frame[ids] = frame
+
+    def observe(self, t_ep: torch.Tensor) -> torch.Tensor:
+        """``(N, 46)`` proprio frame of the current state with episode time ``t_ep (N,)`` [s]."""
+        frame = self.last_frame.clone()
+        frame[:, 0] = torch.as_tensor(t_ep, device=self.device, dtype=torch.float32)
+        return frame
+
+    @property
+    def base_pos_w(self) -> torch.Tensor:
+        """``(N, 3)`` current base position in the world [m]."""
+        return torch.cat([self.xy, self.height[:, None]], dim=-1)
+
+    # ------------------------------------------------------------------------------------------
+    def _noise_rows(self, k: int) -> torch.Tensor:
+        """``(N, K, C)`` standard-normal noise for the next ``K`` sub-steps of every env."""
+        t = self.step_count[:, None] * self.substeps + torch.arange(k, device=self.device)
+        rows = (self.noise_off[:, None] + self.noise_stride[:, None] * t) % _NOISE_ROWS
+        return torch.index_select(self._noise, 0, rows.reshape(-1)).view(*rows.shape, -1)
+
+    def _twist_free(
+        self, target: torch.Tensor, ou_traj: torch.Tensor, moving: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Closed form of the acceleration-limited first-order lag over the window.
+
+        Returns ``(v_lag (N, K, 3), actual twist (N, K, 3))``, heading frame.
+        """
+        e0 = target - self.v_lag  # (N, 3)
+        step = self.acc_lim * self.dt  # (N, 3) largest change per sub-step
+        a = self.lag_a  # (N, 1)
+        thresh = step / (1 - a)  # |error| above which the limit is active
+        mag, sgn = e0.abs(), torch.sign(e0)
+        n_lim = torch.ceil(torch.clamp((mag - thresh) / step, min=0.0))  # limited sub-steps
+        k = self._steps_k[None, :, None]  # (1, K, 1)
+        limited = mag[:, None] - k * step[:, None]
+        e_knee = (mag - n_lim * step)[:, None]
+        decayed = e_knee * a[:, None] ** torch.clamp(k - n_lim[:, None], min=0.0)
+        err = sgn[:, None] * torch.where(k <= n_lim[:, None], limited, decayed)
+        v = target[:, None] - err
+        return v, v + ou_traj * moving[:, None, None]
+
+    def _stance_torques(
+        self,
+        q: torch.Tensor,
+        rot: torch.Tensor,
+        acc_w: torch.Tensor,
+        contacts: torch.Tensor,
+    ) -> torch.Tensor:
+        """Joint torques holding the stance load: ``-J^T f`` per stance leg.
+
+        Args:
+            q: ``(..., 12)`` joint angles [rad]; rot: ``(..., 3, 3)`` body -> world;
+            acc_w: ``(..., 3)`` base acceleration in the world [m/s^2];
+            contacts: ``(..., 4)`` bool.
+        Returns: ``(..., 12)`` [N m].
+        """
+        force_w = lite3.TOTAL_MASS * acc_w
+        force_w[..., 2] += lite3.TOTAL_MASS * lite3.GRAVITY
+        n_c = contacts.sum(-1, keepdim=True).clamp(min=1).to(q.dtype)
+        force_b = (rot * force_w[..., :, None]).sum(-2)  # R^T F
+        per_foot = force_b[..., None, :] * (contacts.to(q.dtype) / n_c)[..., None]  # (..., 4, 3)
+        jac = kinematics.foot_jacobian_b(q)  # (..., 4, 3, 3)
+        tau = -(jac * per_foot[..., None]).sum(-2)  # -J^T f per leg
+        return tau.reshape(*q.shape)
+
+    def _collide(
+        self,
+        ids: torch.Tensor,
+        target: torch.Tensor,
+        ou_traj: torch.Tensor,
+        moving: torch.Tensor,
+    ) -> tuple[torch.Tensor, ...]:
+        """Re-simulate envs ``ids (M,)`` sub-step by sub-step with blocking and sliding.
+
+        Returns ``(v_lag (M,K,3), twist (M,K,3), xy (M,K,2), yaw (M,K), collided (M,),
+        fell (M,))``.
+        """
+        c = self.cfg
+        dt, kk = self.dt, self.substeps
+        v = self.v_lag[ids].clone()
+        xy = self.xy[ids].clone()
+        yaw = self.yaw[ids].clone()
+        a = self.lag_a[ids]
+        step = self.acc_lim[ids] * dt
+        tgt = target[ids]
+        ou = ou_traj[ids] * moving[ids, None, None]
+        m = ids.shape[0]
+        rows = torch.arange(m, device=self.device)
+        pts = self._footprint_b  # (P, 2)
+        keep = self._keep.to(torch.float32)
+        out_v, out_tw, out_xy, out_yaw = [], [], [], []
+        collided = torch.zeros(m, dtype=torch.bool, device=self.device)
+        fell = torch.zeros(m, dtype=torch.bool, device=self.device)
+        for k in range(kk):
+            v = v + torch.clamp((tgt - v) * (1 - a), -step, step)
+            tw = v + ou[:, k]
+            cy, sy = torch.cos(yaw), torch.sin(yaw)
+            vel_w = torch.stack([cy * tw[:, 0] - sy * tw[:, 1], sy * tw[:, 0] + cy * tw[:, 1]], -1)
+            move = torch.cat([vel_w * dt, tw[:, 2:3] * dt], -1)  # (M, 3) dx, dy, dyaw
+            x_first = move[:, 0].abs() >= move[:, 1].abs()
+            kp = keep.expand(m, 7, 3).clone()
+            kp[:, 1] = torch.where(x_first[:, None], keep[1], keep[2])
+            kp[:, 2] = torch.where(x_first[:, None], keep[2], keep[1])
+            kp[:, 4] = torch.where(x_first[:, None], keep[4], keep[5])
+            kp[:, 5] = torch.where(x_first[:, None], keep[5], keep[4])
+            cand = move[:, None] * kp  # (M, 7, 3)
+            c_yaw = yaw[:, None] + cand[..., 2]
+            c_xy = xy[:, None] + cand[..., :2]
+            cc, sc = torch.cos(c_yaw)[..., None], torch.sin(c_yaw)[..., None]
+            px = c_xy[..., None, 0] + cc * pts[:, 0] - sc * pts[:, 1]
+            py = c_xy[..., None, 1] + sc * pts[:, 0] + cc * pts[:, 1]
+            hit = self.collision.occupied(torch.stack([px, py], -1), ids).any(-1)  # (M, 7)
+            free = ~hit
+            free[:, 6] = True
+            choice = torch.argmax(free.to(torch.int8), dim=1)
+            kept = kp[rows, choice]  # (M, 3)
+            blocked = (1 - kept) * (move != 0)
+            collided |= (choice != 0) | hit[:, 6]
+            impact = torch.linalg.vector_norm(vel_w * blocked[:, :2], dim=-1)
+            fell |= impact > c.fall_impact_speed
+            # remove the blocked world components from the actual twist and the controller state
+            vel_w = vel_w * kept[:, :2]
+            v_w = torch.stack([cy * v[:, 0] - sy * v[:, 1], sy * v[:, 0] + cy * v[:, 1]], -1)
+            v_w = v_w * kept[:, :2]
+            v = torch.stack(
+                [
+                    cy * v_w[:, 0] + sy * v_w[:, 1],
+                    -sy * v_w[:, 0] + cy * v_w[:, 1],
+                    v[:, 2] * kept[:, 2],
+                ],
+                -1,
+            )
+            tw = torch.stack(
+                [
+                    cy * vel_w[:, 0] + sy * vel_w[:, 1],
+                    -sy * vel_w[:, 0] + cy * vel_w[:, 1],
+                    tw[:, 2] * kept[:, 2],
+                ],
+                -1,
+            )
+            chosen = cand[rows, choice]
+            xy = xy + chosen[:, :2]
+            yaw = yaw + chosen[:, 2]
+            out_v.append(v)
+            out_tw.append(tw)
+            out_xy.append(xy)
+            out_yaw.append(yaw)
+        return (
+            torch.stack(out_v, 1),
+            torch.stack(out_tw, 1),
+            torch.stack(out_xy, 1),
+            torch.stack(out_yaw, 1),
+            collided,
+            fell,
+        )
+
+    # ------------------------------------------------------------------------------------------
+    def step(self, cmd: torch.Tensor, t_ep: torch.Tensor) -> LocomotionStep:
+        """Advance one policy step (``substeps`` x ``dt``) under the executed command.
+
+        Args:
+            cmd: ``(N, 3)`` filtered command ``[vx, vy, wz]`` in the body (heading) frame
+                (m/s, m/s, rad/s).
+            t_ep: ``(N,)`` episode time at the start of the step [s]; frame ``j`` carries
+                ``t_ep + (j + 1) * dt``.
+        Returns:
+            :class:`LocomotionStep` (frames ``(N, 20, 46)``; everything else at the end of the
+            step).
+        """
+        c = self.cfg
+        n, kk, dt, dev = self.num_envs, self.substeps, self.dt, self.device
+        cmd = torch.as_tensor(cmd, device=dev, dtype=torch.float32)
+        t_ep = torch.as_tensor(t_ep, device=dev, dtype=torch.float32).reshape(-1)
+        if cmd.shape != (n, 3) or t_ep.shape != (n,):
+            raise ValueError(
+                f"step expects cmd ({n}, 3) and t_ep ({n},), got {tuple(cmd.shape)}, "
+                f"{tuple(t_ep.shape)}"
+            )
+        noise = self._noise_rows(kk)  # (N, K, C)
+        # 1. base twist --------------------------------------------------------------------------
+        gthr = c.gait.move_cmd_threshold
+        moving = (cmd.abs() > gthr).any(-1).to(torch.float32)
+        target = self.gain * cmd + self.bias * moving[:, None]
+        drive = noise[..., _CH_TWIST] * self._ou_sigma
+        ou_traj = self._ou_pow[None, :, None] * self.ou[:, None] + torch.matmul(self._ou_mat, drive)
+        v_lag, twist = self._twist_free(target, ou_traj, moving)
+        # 2. pose -------------------------------------------------------------------------------
+        yaw = self.yaw[:, None] + torch.cumsum(twist[..., 2] * dt, dim=1)
+        yaw_prev = torch.cat([self.yaw[:, None], yaw[:, :-1]], dim=1)
+        cy, sy = torch.cos(yaw_prev), torch.sin(yaw_prev)
+        vel_w = torch.stack(
+            [cy * twist[..., 0] - sy * twist[..., 1], sy * twist[..., 0] + cy * twist[..., 1]], -1
+        )
+        xy = self.xy[:, None] + torch.cumsum(vel_w * dt, dim=1)
+        # 3. collisions -------------------------------------------------------------------------
+        collided = torch.zeros(n, dtype=torch.bool, device=dev)
+        fell = torch.zeros(n, dtype=torch.bool, device=dev)
+        if self.collision is not None:
+            travel = torch.linalg.vector_norm(vel_w, dim=-1).sum(1) * dt
+            margin = self._footprint_radius + travel + 2 * self.collision.resolution
+            risky = torch.nonzero(self.collision.clearance(self.xy[:, None])[:, 0] < margin)[:, 0]
+            if risky.numel():
+                pts = self._footprint_b
+                ry = yaw[risky]
+                cr, sr = torch.cos(ry)[..., None], torch.sin(ry)[..., None]
+                pxy = xy[risky]
+                px = pxy[..., None, 0] + cr * pts[:, 0] - sr * pts[:, 1]
+                py = pxy[..., None, 1] + sr * pts[:, 0] + cr * pts[:, 1]
+                hit = self.collision.occupied(torch.stack([px, py], -1), risky).flatten(1).any(1)
+                hit_ids = risky[hit]
+                if hit_ids.numel():
+                    cv, ctw, cxy, cyaw, ccol, cfell = self._collide(
+                        hit_ids, target, ou_traj, moving
+                    )
+                    v_lag[hit_ids], twist[hit_ids], xy[hit_ids], yaw[hit_ids] = cv, ctw, cxy, cyaw
+                    collided[hit_ids] = ccol
+                    fell[hit_ids] = cfell
+        # 4. body motion ------------------------------------------------------------------------
+        v_lag_prev = torch.cat([self.v_lag[:, None], v_lag[:, :-1]], dim=1)
+        acc = (v_lag - v_lag_prev) / dt  # (N, K, 3) heading frame (smooth: no tracking noise)
+        a_fwd = acc[..., 0] - v_lag[..., 1] * v_lag[..., 2]
+        a_lat = acc[..., 1] + v_lag[..., 0] * v_lag[..., 2]
+        tilt_in = torch.stack([c.roll_per_acc * a_lat, -c.pitch_per_acc * a_fwd], -1)
+        tilt = self._tilt_pow[None, :, None] * self.tilt[:, None] + torch.matmul(
+            self._tilt_mat, tilt_in * self._tilt_in
+        )
+        new_gait, plan = self.gait.plan(self.gait_state, xy, yaw, twist, cmd, dt)
+        act = plan.activity
+        ang = 2 * math.pi * plan.phase
+        roll = c.roll_amplitude * act * torch.sin(ang) + tilt[..., 0]
+        pitch = c.pitch_amplitude * act * torch.sin(2 * ang) + tilt[..., 1]
+        height = self._stand_h + c.height_amplitude * act * torch.cos(2 * ang)
+        rot = _rot_zyx(yaw, pitch, roll)  # (N, K, 3, 3)
+        base_pos = torch.cat([xy, height[..., None]], dim=-1)
+        # angular velocity from Euler-angle rates
+        roll_prev = torch.cat([self.roll_pitch[:, None, 0], roll[:, :-1]], dim=1)
+        pitch_prev = torch.cat([self.roll_pitch[:, None, 1], pitch[:, :-1]], dim=1)
+        droll, dpitch, dyaw = (roll - roll_prev) / dt, (pitch - pitch_prev) / dt, twist[..., 2]
+        cr, sr, cp, sp = torch.cos(roll), torch.sin(roll), torch.cos(pitch), torch.sin(pitch)
+        omega_b = torch.stack(
+            [droll - dyaw * sp, dpitch * cr + dyaw * sr * cp, -dpitch * sr + dyaw * cr * cp], -1
+        )
+        # 5. legs -------------------------------------------------------------------------------
+        q = self.gait.joint_targets(plan.foot_w, base_pos, rot)  # (N, K, 12)
+        q_prev = torch.cat([self.q[:, None], q[:, :-1]], dim=1)
+        dq = (q - q_prev) / dt
+        dq_prev = torch.cat([self.dq[:, None], dq[:, :-1]], dim=1)
+        ddq = (dq - dq_prev) / dt
+        acc_w = torch.zeros(n, kk, 3, device=dev)
+        ca, sa = torch.cos(yaw), torch.sin(yaw)
+        acc_w[..., 0] = ca * acc[..., 0] - sa * acc[..., 1]
+        acc_w[..., 1] = sa * acc[..., 0] + ca * acc[..., 1]
+        tau = self._stance_torques(q, rot, acc_w, plan.contacts)
+        tau = tau + c.leg_inertia * ddq + c.joint_damping * dq
+        tau = torch.clamp(tau, -c.torque_limit, c.torque_limit)
+        # 50 Hz joint targets from the state just before each tick (sub-steps -1, 3, 7, ...)
+        dec = c.control_decimation
+        q_ext = torch.cat([self.q[:, None], q], dim=1)[:, 0:kk:dec]
+        dq_ext = torch.cat([self.dq[:, None], dq], dim=1)[:, 0:kk:dec]
+        tau_ext = torch.cat([self.tau[:, None], tau], dim=1)[:, 0:kk:dec]
+        lower, upper = kinematics.joint_limits(q)
+        q_tgt = q_ext + dq_ext * (dec * dt) + tau_ext / c.kp
+        q_tgt = torch.maximum(torch.minimum(q_tgt, upper), lower)
+        q_tgt_sub = torch.repeat_interleave(q_tgt, dec, dim=1)  # (N, K, 12)
+        # 6. sensors and frames -----------------------------------------------------------------
+        grav_b = -rot[..., 2, :]  # R^T (0, 0, -1) = -(third row of R)
+        frames = torch.empty(n, kk, PROPRIO_DIM, device=dev)
+        frames[..., 0] = t_ep[:, None] + self._steps_k * dt
+        frames[..., PROPRIO_SLICES["a_prev"]] = cmd[:, None]
+        frames[..., PROPRIO_SLICES["ang_vel_b"]] = (
+            omega_b + self.gyro_bias[:, None] + c.gyro_noise * noise[..., _CH_GYRO]
+        )
+        frames[..., PROPRIO_SLICES["gravity_b"]] = grav_b + c.gravity_noise * noise[..., _CH_GRAV]
+        frames[..., PROPRIO_SLICES["q"]] = q + c.joint_pos_noise * noise[..., _CH_Q]
+        frames[..., PROPRIO_SLICES["dq"]] = dq + c.joint_vel_noise * noise[..., _CH_DQ]
+        frames[..., PROPRIO_SLICES["q_target_prev"]] = q_tgt_sub
+        # true end-of-step body velocity (heading-frame twist + height rate, into the body frame)
+        rot_last = rot[:, -1]
+        vz = (height[:, -1] - (height[:, -2] if kk > 1 else self.height)) / dt
+        vw_last = torch.cat([_vel_w_of(twist[:, -1], yaw[:, -1]), vz[:, None]], dim=-1)
+        lin_vel_b = torch.einsum("nji,nj->ni", rot_last, vw_last)
+        # commit state --------------------------------------------------------------------------
+        yaw_last = torch.atan2(torch.sin(yaw[:, -1]), torch.cos(yaw[:, -1]))
+        self.xy = xy[:, -1].contiguous()
+        self.yaw = yaw_last
+        self.v_lag = v_lag[:, -1].contiguous()
+        self.ou = ou_traj[:, -1].contiguous()
+        self.tilt = tilt[:, -1].contiguous()
+        self.roll_pitch = torch.stack([roll[:, -1], pitch[:, -1]], -1)
+        self.height = height[:, -1].contiguous()
+        self.gait_state = new_gait
+        self.q = q[:, -1].contiguous()
+        self.dq = dq[:, -1].contiguous()
+        self.tau = tau[:, -1].contiguous()
+        self.q_target = q_tgt[:, -1].contiguous()
+        self.contacts = plan.contacts[:, -1].contiguous()
+        self.step_count += 1
+        self.last_frame = frames[:, -1].clone()
+        return LocomotionStep(
+            frames=frames,
+            base_pos_w=base_pos[:, -1].contiguous(),
+            base_rot_w=rot_last.contiguous(),
+            yaw=yaw_last,
+            lin_vel_b=lin_vel_b,
+            ang_vel_b=omega_b[:, -1].contiguous(),
+            contacts=self.contacts,
+            torques=self.tau,
+            joint_acc=ddq[:, -1].contiguous(),
+            collided=collided,
+            fell=fell,
+        )
+
+
+def _vel_w_of(twist: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """World planar velocity ``(..., 2)`` of a heading-frame twist ``(..., 3)`` at ``yaw (...)``."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    return torch.stack(
+        [c * twist[..., 0] - s * twist[..., 1], s * twist[..., 0] + c * twist[..., 1]], -1
+    )
+
+
+def _rot_zyx(yaw: torch.Tensor, pitch: torch.Tensor, roll: torch.Tensor) -> torch.Tensor:
+    """Body -> world rotation ``Rz(yaw) Ry(pitch) Rx(roll)``, shape ``(..., 3, 3)``."""
+    cy, sy = torch.cos(yaw), torch.sin(yaw)
+    cp, sp = torch.cos(pitch), torch.sin(pitch)
+    cr, sr = torch.cos(roll), torch.sin(roll)
+    return torch.stack(
+        [
+            torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            torch.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
