@@ -46,21 +46,37 @@ def test_extrusion_matches_warp(kind):
     assert float(torch.median(err)) < 1e-4
 
 
-def test_extrusion_matches_warp_on_terrain_layouts():
+def test_extrusion_matches_warp_on_terrain_world():
     terrain = pytest.importorskip("guide.terrain")
     if not hasattr(terrain, "generate_layout"):
         pytest.skip("guide.terrain.generate_layout not available yet")
-    from guide.sensors.scene import BoxScene
-
-    for kind, level, seed in (("maze", 1.0, 3), ("cluttered", 1.0, 4)):
-        layout = terrain.generate_layout(kind, level, seed)
-        v, f = layout.mesh()
-        scene = BoxScene(np.asarray(v, np.float32), np.asarray(f, np.int32),
-                         np.asarray(layout.boxes, np.float32),
-                         np.zeros(len(layout.boxes), np.int64), np.zeros((1, 2), np.float32))  # fmt: skip
-        ref, err, bad = compare(scene, 32, seed=seed, tilt=0.03)
-        assert float(bad.float().mean()) <= 0.005, kind
-        assert not bool((bad & ~discontinuity(ref)).any()), kind
+    layouts = [
+        terrain.generate_layout(kind, 1.0, seed)
+        for kind, seed in (("maze", 3), ("cluttered", 4), ("maze", 5), ("cluttered", 6))
+    ]
+    world = terrain.build_world(layouts, device="cpu", grid_shape=(2, 2))
+    n = 32
+    rng = np.random.default_rng(0)
+    tiles = torch.as_tensor(rng.integers(0, 4, n))
+    # free spawn points of each env's tile, moved to world coordinates
+    xy = []
+    for t in tiles.tolist():
+        free = np.argwhere(~layouts[t].occupancy)
+        i, j = free[rng.integers(len(free))]
+        xy.append((np.array([j, i]) + 0.5) * layouts[t].resolution + world.tile_origins_np[t])
+    _, rot, _ = random_poses(n, 1, seed=1, tilt=0.03)
+    pos = torch.as_tensor(
+        np.concatenate([np.array(xy), np.full((n, 1), 0.35)], 1), dtype=torch.float32
+    )
+    rot = torch.as_tensor(rot)
+    ref = DepthRenderer(CFG, world, backend="warp").render(pos, rot, tiles)
+    fast = DepthRenderer(CFG, world, backend="extrusion").render(pos, rot, tiles)
+    bad = (fast - ref).abs() > 0.01
+    assert float(bad.float().mean()) <= 0.005
+    assert not bool((bad & ~discontinuity(ref)).any())
+    # a single Layout renders too (tile coordinates, one tile)
+    one = DepthRenderer(CFG, layouts[0], backend="extrusion")
+    assert one.num_tiles == 1
 
 
 def test_tile_grid_lists_every_overlapped_cell():

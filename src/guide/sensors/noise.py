@@ -179,11 +179,17 @@ class DepthNoise:
         self.env_seed[env_ids] = torch.as_tensor(seeds, device=self.device).to(torch.int32)
         self.counter[env_ids] = 0
 
-    def __call__(self, depth: Any) -> Any:
+    def __call__(self, depth: Any, far: float | None = None) -> Any:
         """All enabled stages on ``depth (N, H, W)`` [m]; advances the counters."""
-        return self.apply(depth)
+        return self.apply(depth, far=far)
 
-    def apply(self, depth: Any, stages: Iterable[str] | None = None, advance: bool = True) -> Any:
+    def apply(
+        self,
+        depth: Any,
+        stages: Iterable[str] | None = None,
+        advance: bool = True,
+        far: float | None = None,
+    ) -> Any:
         """Noisy copy of ``depth``.
 
         Args:
@@ -193,6 +199,8 @@ class DepthNoise:
                 config never runs.
             advance: advance each env's frame counter afterwards (False re-draws the same
                 noise on the next call; used to show the stages of one frame).
+            far: max range [m] for this call (default: the constructor's ``far``);
+                :func:`~guide.sensors.preprocess.preprocess_depth` passes the camera's.
 
         Returns:
             same type, shape and device as ``depth``, float32 [m].
@@ -207,6 +215,7 @@ class DepthNoise:
         if not want <= set(STAGES):
             raise ValueError(f"unknown noise stages {sorted(want - set(STAGES))}; valid {STAGES}")
         c = self.cfg
+        far_m = self.far if far is None else float(far)
         do_g = "gaussian" in want and c.gaussian and c.sigma > 0
         do_d = "dropout" in want and c.dropout and c.dropout_regions > 0 and c.dropout_prob > 0
         do_q = "quantize" in want and c.quantize
@@ -225,7 +234,7 @@ class DepthNoise:
         launch_frames(
             _noise_kernel, n, h,
             lambda a: [x_wp, seed_wp, cnt_wp, rects_wp, a, h, w, int(do_g), float(c.sigma),
-                       int(do_d), int(do_q), float(c.quant_step), self.far, out_wp],
+                       int(do_d), int(do_q), float(c.quant_step), far_m, out_wp],
             self.device, self._pool, self.num_threads,
         )  # fmt: skip
         if advance:

@@ -80,7 +80,7 @@ def preprocess_depth(depth_m: Any, cfg: CameraConfig, noise: Any = None) -> Any:
         with np.errstate(invalid="ignore"):
             x = np.where(x > 0, x, np.float32(far)).astype(np.float32, copy=False)
     if noise is not None:
-        x = noise(x)
+        x = noise(x, far=far)
     x = x.clamp(near, far) if torch_in else np.clip(x, np.float32(near), np.float32(far))
     if full:
         r0 = k * (cfg.height - cfg.crop_height) // 2
