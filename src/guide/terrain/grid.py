@@ -105,20 +105,25 @@ class GridGraph:
         self.num_nodes = len(ys)
         self.node[ys, xs] = np.arange(self.num_nodes)
         self.flat_cells = ys * w + xs
-        src, dst, wts = [], [], []
-        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-            y2, x2 = ys + dy, xs + dx
-            ok = (y2 < h) & (x2 >= 0) & (x2 < w)
-            a_y, a_x, b_y, b_x = ys[ok], xs[ok], y2[ok], x2[ok]
-            ok = self.free[b_y, b_x]
-            if dy and dx:
-                ok &= self.free[a_y, b_x] & self.free[b_y, a_x]
-            src.append(self.node[a_y[ok], a_x[ok]])
-            dst.append(self.node[b_y[ok], b_x[ok]])
-            wts.append(np.full(int(ok.sum()), np.hypot(dy, dx) * self.resolution))
-        s, d, wt = np.concatenate(src), np.concatenate(dst), np.concatenate(wts)
+        # CSR built directly: row k lists the (up to 8) free neighbours of node k in a fixed
+        # offset order, so no COO sort is needed (the matrix is symmetric by construction).
+        node_p = np.pad(self.node, 1, constant_values=-1)
+        free_p = np.pad(self.free, 1, constant_values=False)
+        nbrs, wts = [], []
+        for dy, dx in ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)):
+            nb = node_p[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx][ys, xs]
+            if dy and dx:  # no corner cutting: both orthogonal cells must be free too
+                ok = free_p[1 + dy : h + 1 + dy, 1 : w + 1][ys, xs]
+                ok &= free_p[1 : h + 1, 1 + dx : w + 1 + dx][ys, xs]
+                nb = np.where(ok, nb, -1)
+            nbrs.append(nb)
+            wts.append(np.hypot(dy, dx) * self.resolution)
+        nb = np.stack(nbrs, 1)  # (num_nodes, 8)
+        valid = nb >= 0
+        indptr = np.concatenate([[0], np.cumsum(valid.sum(1))])
+        data = np.broadcast_to(np.array(wts), nb.shape)[valid]
         self.matrix = csr_matrix(
-            (np.concatenate([wt, wt]), (np.concatenate([s, d]), np.concatenate([d, s]))),
+            (data, nb[valid].astype(np.int32), indptr.astype(np.int32)),
             shape=(self.num_nodes, self.num_nodes),
         )
         # Nearest free cell of every cell (used to seed from / extend into the margin).
