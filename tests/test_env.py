@@ -131,6 +131,21 @@ def test_goal0_constant_while_goal_b_changes():
         assert torch.equal(obs["goal0"], goal0)
     assert float(obs["goal_b"][0, 0]) < float(goal_b0[0, 0]) - 0.5  # walked > 0.5 m towards it
     assert float(obs["spawn_b"][0, 0]) < -0.5  # the spawn is now behind
+    # critic inputs: the documented vector layout and the two maps
+    from guide.envs.observations import CRITIC_VEC_SLICES as S
+
+    vec = obs["critic_vec"][0]
+    torch.testing.assert_close(vec[slice(*S["goal_b"])], obs["goal_b"][0])
+    torch.testing.assert_close(vec[slice(*S["spawn_b"])], obs["spawn_b"][0])
+    torch.testing.assert_close(vec[slice(*S["lin_vel_b"])], obs["vel_b"][0])
+    torch.testing.assert_close(vec[slice(*S["a_max"])], env.a_max[0])
+    torch.testing.assert_close(vec[slice(*S["p_t"])], obs["prop_low"][0, -1])
+    assert float(vec[slice(*S["reachable"])]) == 0.0  # the goal is still > 2 m away
+    maps = obs["critic_maps"][0]
+    torch.testing.assert_close(maps[0], env.world.critic_maps[env.tile[0]])
+    # explored: 1 m around every visited point (0.2 m cells): around the spawn and the base now
+    assert float(maps[1, 30, 15]) == 1.0 and float(maps[1, 30, 9]) == 0.0
+    assert float(maps[1, 30, 20]) == 1.0 and float(maps[1, 30, 45]) == 0.0
 
 
 def test_scripted_policy_reaches_goal_and_gets_sparse_reward():
@@ -247,3 +262,33 @@ def test_fixed_episodes_run_in_order_then_idle():
     _, rew, *_ = env.step(torch.zeros(2, 3))
     assert float(rew["dense"].abs().sum()) == 0.0
     assert math.isclose(float(env.world.tile_levels.max()), 0.0)
+
+
+def test_state_dict_resumes_bit_for_bit(tmp_path):
+    env = make_env("smoke", num_envs=3, seed=2, episode_length_s=1.5)
+    env.reset()
+    g = torch.Generator().manual_seed(4)
+    actions = [torch.randn(3, 3, generator=g) for _ in range(24)]
+    for a in actions[:8]:
+        env.step(a)
+    torch.save(env.state_dict(), tmp_path / "env.pt")
+
+    def run(e):
+        out = []
+        for a in actions[8:]:  # crosses episode ends (15-step episodes): resets are replayed too
+            obs, rew, term, trunc, _ = e.step(a)
+            out.append((obs, rew, term, trunc))
+        return out
+
+    first = run(env)
+    other = make_env("smoke", num_envs=3, seed=2, episode_length_s=1.5)
+    other.load_state_dict(torch.load(tmp_path / "env.pt", weights_only=True))
+    second = run(other)
+    for (o1, r1, t1, u1), (o2, r2, t2, u2) in zip(first, second):
+        assert torch.equal(t1, t2) and torch.equal(u1, u2)
+        for k in r1:
+            assert torch.equal(r1[k], r2[k]), k
+        for k in o1:
+            assert torch.equal(o1[k], o2[k]), k
+    with pytest.raises(ValueError, match="3 envs"):
+        make_env("smoke", num_envs=2, seed=2).load_state_dict(env.state_dict())

@@ -17,6 +17,7 @@ Frames: world ``_w``, tile-local ``_l`` (world minus the tile's corner), body ``
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Sequence
@@ -340,9 +341,11 @@ class NavEnv:
         self.any_collision[ids] = False
         for g in REWARD_GROUPS:
             self.returns[g][ids] = 0.0
-        self.explored[ids] = 0.0
         self._prev_xy_l[ids] = spawn[:, :2]
-        O.mark_explored(self.explored[ids], spawn[:, :2], self._map_cell, self._explore_offsets)
+        fresh = torch.zeros_like(self.explored[ids])
+        self.explored[ids] = O.mark_explored(
+            fresh, spawn[:, :2], self._map_cell, self._explore_offsets
+        )
         pose_w = torch.cat([self.world.to_world(self.tile[ids], spawn[:, :2]), spawn[:, 2:3]], -1)
         self.locomotion.reset(ids, pose_w)
 
@@ -441,11 +444,7 @@ class NavEnv:
         d_cell = O.lookup(self.cell_field, all_ids, xy_l, FIELD_RESOLUTION)
         d_cell = torch.where(torch.isfinite(d_cell), d_cell, self.d_cell)  # inside a wall: hold
         yaw_err = O.wrap_angle(self.goal_l[:, 2] - ls.yaw)
-        near = d_euc < cfg.reward.sigma_soft
-        los = O.line_of_sight(
-            self._occ, self.tile, xy_l, self.goal_l[:, :2], self.world.resolution, cfg.los_samples
-        )
-        reachable = near & los
+        reachable = self._reachable(xy_l, d_euc, all_ids)
         within = T.within_goal(d_euc, yaw_err, cfg.success_distance, cfg.success_heading)
         self.hold_steps = T.update_hold(self.hold_steps, within)
         success = T.success(self.hold_steps, self._hold_needed)
@@ -488,6 +487,27 @@ class NavEnv:
         O.mark_explored(self.explored, xy_l, self._map_cell, self._explore_offsets)
         self._last = ls
         return ctx, (terminated, truncated)
+
+    def _reachable(
+        self, xy_l: torch.Tensor, d_euc: torch.Tensor, ids: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``I_soft`` / ``I_reach`` (M,) bool of envs ``ids`` (None = all) at tile-local
+        ``xy_l (M, 2)``: the goal is nearer than ``sigma_soft`` and in line of sight. The
+        line-of-sight test only runs for the near envs."""
+        ids = torch.arange(self.num_envs, device=self.device) if ids is None else ids
+        out = d_euc < self.cfg.reward.sigma_soft
+        near = out.nonzero().flatten()
+        if near.numel():
+            env = ids[near]
+            out[near] = O.line_of_sight(
+                self._occ,
+                self.tile[env],
+                xy_l[near],
+                self.goal_l[env, :2],
+                self.world.resolution,
+                self.cfg.los_samples,
+            )
+        return out
 
     def _finish(
         self,
@@ -581,10 +601,13 @@ class NavEnv:
         xy_l = self.world.to_tile(self.tile, self.base_pos_w[:, :2])
         goal_b = O.relative_pose(self.goal_l[:, :2], self.goal_l[:, 2], xy_l, self.base_yaw)
         spawn_b = O.relative_pose(self.spawn_l[:, :2], self.spawn_l[:, 2], xy_l, self.base_yaw)
-        los = O.line_of_sight(
-            self._occ, self.tile, xy_l, self.goal_l[:, :2], self.world.resolution, cfg.los_samples
-        )
-        reachable = (torch.linalg.vector_norm(goal_b[:, :2], dim=-1) < cfg.reward.sigma_soft) & los
+        if ls is None:
+            reachable = self._reachable(xy_l, torch.linalg.vector_norm(goal_b[:, :2], dim=-1), None)
+        else:  # unchanged since _progress except for the envs that were just reset
+            reachable = self.reachable.clone()
+            if reset_ids.numel():
+                d = torch.linalg.vector_norm(goal_b[reset_ids, :2], dim=-1)
+                reachable[reset_ids] = self._reachable(xy_l[reset_ids], d, reset_ids)
         critic_vec = O.critic_vector(
             prop_low[:, -1],
             self.lin_vel_b,
@@ -608,6 +631,64 @@ class NavEnv:
             "spawn_b": spawn_b,
         }
 
+    # ------------------------------------------------------------------ checkpoints
+    _STATE = (
+        "tile", "spawn_l", "goal_l", "goal0", "cmd", "a_max", "da_max", "episode_steps",
+        "hold_steps", "d_euc0", "d_euc_best", "d_euc", "d_cell0", "d_cell_best", "d_cell",
+        "explored", "active", "episode_index", "path_length", "min_distance", "any_collision",
+        "_prev_xy_l", "base_pos_w", "base_rot_w", "base_yaw", "lin_vel_b", "foot_contacts",
+        "reachable", "_success",
+    )  # fmt: skip
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue bit-for-bit: env tensors, histories, generators,
+        curricula, and the locomotion / depth-noise state (tensors only; ``torch.save`` it,
+        ``torch.load(weights_only=True)`` reads it back). The per-env cell-distance fields are
+        not stored: they are recomputed from the tile and the goal on load."""
+        return {
+            "num_envs": self.num_envs,
+            "tensors": {k: getattr(self, k).clone() for k in self._STATE},
+            "returns": {g: v.clone() for g, v in self.returns.items()},
+            "obs": {k: v.clone() for k, v in self._obs.items()},
+            "generator": self._gen.get_state(),
+            "np_rng": self._np_rng.bit_generator.state,
+            "terrain_row": self.terrain_curriculum.row.clone(),
+            "goal_curriculum": self.goal_curriculum.state_dict(),
+            "next_episode": getattr(self, "_next_episode", 0),
+            "invalid_action_count": self.invalid_action_count,
+            "locomotion": _tensor_state(self.locomotion),
+            "depth_noise": _tensor_state(self.depth_noise),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` output (same config, ``num_envs`` and episode list)."""
+        if int(state["num_envs"]) != self.num_envs:
+            raise ValueError(
+                f"env state is for {state['num_envs']} envs, this env has {self.num_envs}"
+            )
+        for k, v in state["tensors"].items():
+            getattr(self, k).copy_(v) if k == "tile" else setattr(
+                self, k, v.to(self.device).clone()
+            )
+        self.returns = {g: v.to(self.device).clone() for g, v in state["returns"].items()}
+        self._obs = {k: v.to(self.device).clone() for k, v in state["obs"].items()}
+        self._gen.set_state(
+            state["generator"].cpu() if self.device.type == "cpu" else state["generator"]
+        )
+        self._np_rng.bit_generator.state = state["np_rng"]
+        self.terrain_curriculum.row.copy_(state["terrain_row"])
+        self.goal_curriculum.load_state_dict(state["goal_curriculum"])
+        self._next_episode = int(state["next_episode"])
+        self.invalid_action_count = int(state["invalid_action_count"])
+        _load_tensor_state(self.locomotion, state["locomotion"])
+        _load_tensor_state(self.depth_noise, state["depth_noise"])
+        self.collision.env_tile = self.tile
+        fields = [
+            self._field_makers[int(t)].field(g[:2])
+            for t, g in zip(self.tile.tolist(), self.goal_l.cpu().numpy())
+        ]
+        self.cell_field = torch.from_numpy(np.stack(fields)).to(self.device)
+
     def _log(self, n_invalid: int) -> dict[str, float]:
         cur = self.terrain_curriculum
         out = {
@@ -619,3 +700,38 @@ class NavEnv:
             "invalid_actions": float(n_invalid),
         }
         return out
+
+
+def _tensor_state(obj: Any) -> dict[str, Any]:
+    """Public tensor attributes of ``obj`` (and tensor fields of its dataclass attributes),
+    cloned: the state of a backend without a ``state_dict`` of its own. Private (``_``)
+    attributes are taken to be constants derived from the config and seed (e.g. noise tables)."""
+    if hasattr(obj, "state_dict"):
+        return {"__state_dict__": obj.state_dict()}
+    out: dict[str, Any] = {}
+    for name, value in vars(obj).items():
+        if name.startswith("_"):
+            continue
+        if isinstance(value, torch.Tensor):
+            out[name] = value.clone()
+        elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+            for f in dataclasses.fields(value):
+                v = getattr(value, f.name)
+                if isinstance(v, torch.Tensor):
+                    out[f"{name}.{f.name}"] = v.clone()
+    return out
+
+
+def _load_tensor_state(obj: Any, state: dict[str, Any]) -> None:
+    """Inverse of :func:`_tensor_state` (copies in place where shapes match)."""
+    if "__state_dict__" in state:
+        obj.load_state_dict(state["__state_dict__"])
+        return
+    for key, value in state.items():
+        owner, _, name = key.rpartition(".")
+        target = getattr(obj, owner) if owner else obj
+        current = getattr(target, name)
+        if isinstance(current, torch.Tensor) and current.shape == value.shape:
+            current.copy_(value)
+        else:
+            setattr(target, name, value.to(current.device).clone())
