@@ -46,3 +46,12 @@ def test_cli_depth_png_missing_module(monkeypatch, capsys):
     args = ["--kind", "maze", "--level", "0", "--depth-png", "x.png"]
     assert main(args) == 1
     assert "needs guide.sensors.viz.save_depth_pipeline" in capsys.readouterr().out
+
+
+def test_guide_dispatcher_runs_terrain(tmp_path, capsys):
+    from guide.cli.main import main as guide_main
+
+    out = tmp_path / "c.png"
+    args = ["terrain", "--kind", "cluttered", "--level", "0.5", "--seed", "2", "--png", str(out)]
+    assert guide_main(args) == 0
+    assert out.stat().st_size > 1000

@@ -65,6 +65,13 @@ class Layout:
     """The config the layout was generated with (robot radius, clearances, critic map)."""
     _cache: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
 
+    def __repr__(self) -> str:
+        maze = f", maze_shape={self.maze_shape}" if self.maze_shape is not None else ""
+        return (
+            f"Layout(kind={self.kind!r}, level={self.level:g}, seed={self.seed}{maze}, "
+            f"boxes={len(self.boxes)}, grid={self.shape[0]}x{self.shape[1]}@{self.resolution} m)"
+        )
+
     # ------------------------------------------------------------------ basic maps
     @property
     def shape(self) -> tuple[int, int]:
@@ -177,7 +184,8 @@ class Layout:
         grid = np.asarray(grid)
         res = self.size / grid.shape[0]
         p = np.asarray(xy, dtype=np.float64)
-        vals = grid[self.xy_to_cell(p, res)[..., 0], self.xy_to_cell(p, res)[..., 1]]
+        ij = self.xy_to_cell(p, res)
+        vals = grid[ij[..., 0], ij[..., 1]]
         outside = np.any((p < 0) | (p >= self.size), axis=-1)
         if np.issubdtype(vals.dtype, np.floating) and np.any(outside):
             vals = np.where(outside, np.inf, vals).astype(grid.dtype)
