@@ -276,6 +276,14 @@ def test_bad_input_errors():
         lay.sample_spawn_goal(0, 1, 1.0, 2.0)
     with pytest.raises(ValueError, match="resolution"):
         lay.distance_field(np.array([6.0, 6.0]), resolution=0.07)
+    with pytest.raises(ValueError, match="goal_xy must be one tile point"):
+        lay.distance_field(np.array([13.0, 6.0]))
+    with pytest.raises(ValueError, match="goal_xy must be one tile point"):
+        lay.distance_field(np.array([np.nan, 6.0]))
+    with pytest.raises(ValueError, match="radius must be >= 0"):
+        lay.free_mask(-0.1)
+    with pytest.raises(ValueError, match="non-negative integer"):
+        lay.sample_spawn_goal(rng, 2.5, 1.0, 2.0)
     with pytest.raises(ConfigError, match="min_passage"):
         TerrainConfig(robot_radius=0.5)
     with pytest.raises(ConfigError, match="multiple of resolution"):

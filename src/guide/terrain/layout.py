@@ -172,6 +172,14 @@ class Layout:
         ij = np.floor(p[..., ::-1] / res).astype(np.int64)
         return np.clip(ij, 0, n - 1)
 
+    def _point(self, xy: np.ndarray, name: str) -> np.ndarray:
+        p = np.asarray(xy, dtype=np.float64)
+        if p.shape != (2,) or not np.all(np.isfinite(p)) or np.any((p < 0) | (p > self.size)):
+            raise ValueError(
+                f"{name} must be one tile point (x, y) in [0, {self.size}] m, got {p.tolist()}"
+            )
+        return np.minimum(p, np.nextafter(self.size, 0))
+
     def cell_center(self, cells: np.ndarray, resolution: float | None = None) -> np.ndarray:
         """Tile xy ``(..., 2)`` [m] of the centres of grid cells ``(..., 2)`` (row, col)."""
         res, _ = self._res_factor(resolution)
@@ -211,7 +219,7 @@ class Layout:
         """
         g = self.graph(radius, resolution)
         res = g.resolution
-        cell = self.xy_to_cell(np.asarray(goal_xy, dtype=np.float64).reshape(2), res)
+        cell = self.xy_to_cell(self._point(goal_xy, "goal_xy"), res)
         if g.num_nodes == 0:
             return np.full(g.shape, np.inf, dtype=np.float32)
         seed = g.nearest_free(cell)
@@ -243,8 +251,8 @@ class Layout:
         free cell. Raises ValueError when the goal is unreachable from the start."""
         g = self.graph(radius, resolution)
         res = g.resolution
-        start = np.asarray(start_xy, dtype=np.float64).reshape(2)
-        goal = np.asarray(goal_xy, dtype=np.float64).reshape(2)
+        start = self._point(start_xy, "start_xy")
+        goal = self._point(goal_xy, "goal_xy")
         f = self.distance_field(goal, radius, res, extend=False)
         cell = self.xy_to_cell(start, res)
         if g.num_nodes:
@@ -321,6 +329,8 @@ class Layout:
         ``(...,) bool``. Exact slab test against the boxes; with ``radius`` > 0 the boxes are
         grown by ``radius`` in x and y (a conservative test for a disc of that radius).
         Grazing contact (zero-length overlap) does not block."""
+        if not radius >= 0:
+            raise ValueError(f"radius must be >= 0 m, got {radius}")
         p = np.asarray(p, dtype=np.float64)
         q = np.asarray(q, dtype=np.float64)
         shape = np.broadcast_shapes(p.shape, q.shape)
@@ -366,8 +376,8 @@ class Layout:
         """
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-        if n < 0:
-            raise ValueError(f"n must be >= 0, got {n}")
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValueError(f"n must be a non-negative integer, got {n!r}")
         if not (0 <= min_dist <= max_dist) or not np.isfinite(min_dist):
             raise ValueError(
                 f"need 0 <= min_dist <= max_dist, got min_dist={min_dist}, max_dist={max_dist}"
