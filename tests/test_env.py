@@ -292,3 +292,30 @@ def test_state_dict_resumes_bit_for_bit(tmp_path):
             assert torch.equal(o1[k], o2[k]), k
     with pytest.raises(ValueError, match="3 envs"):
         make_env("smoke", num_envs=2, seed=2).load_state_dict(env.state_dict())
+
+
+def test_route_follower_solves_a_maze_episode():
+    from guide.envs import sample_episodes
+    from guide.envs.scripted import RouteFollower
+
+    eps = sample_episodes("maze", 0.3, [5], 1, (4.0, 8.0), seed=1)
+    env = make_env("smoke", num_envs=1, seed=0, episodes=eps, episode_length_s=40.0)
+    follower = RouteFollower(env)
+    for _ in range(400):
+        _, _, term, trunc, extras = env.step(follower())
+        if bool(term[0] | trunc[0]):
+            break
+    ep = extras["episode"]
+    assert float(ep["success"][0]) == 1.0, ep
+    # the geodesic route is longer than the straight line, and the walk follows it
+    assert float(ep["path_length"][0]) >= float(ep["initial_distance"][0])
+
+
+def test_play_cli_writes_png(tmp_path):
+    from guide.cli.play import main
+
+    out = tmp_path / "play.png"
+    assert main(["--steps", "15", "--png", str(out), "--kind", "empty", "--preset", "smoke",
+                 "--min-dist", "2", "--max-dist", "4"]) == 0  # fmt: skip
+    assert out.stat().st_size > 10_000
+    assert main(["--steps", "0", "--png", str(out)]) == 2
