@@ -302,3 +302,19 @@ def test_config_errors_name_the_field():
         CommandFilterConfig(alpha=1.0)
     with pytest.raises(ConfigError, match="maze_fraction"):
         CurriculumConfig(maze_fraction=1.5)
+
+
+def test_env_config_round_trips_and_presets():
+    from guide.config.base import from_dict, override, to_dict
+    from guide.config.env import ENV_PRESETS, EnvConfig, get_env_config
+
+    for name, cfg in ENV_PRESETS.items():
+        assert from_dict(EnvConfig, to_dict(cfg)) == cfg, name
+    cfg = override(get_env_config("default"), {"reward.collision": -10.0, "command.alpha": 0.5})
+    assert cfg.reward.weights()["collision"] == -10.0 and cfg.command.alpha == 0.5
+    assert cfg.step_dt == pytest.approx(0.1) and cfg.max_episode_steps == 600
+    assert cfg.prop_high_frames == cfg.locomotion.substeps == 20
+    with pytest.raises(ConfigError, match="invalid_action"):
+        EnvConfig(invalid_action="ignore")
+    with pytest.raises(ConfigError, match="valid env presets"):
+        get_env_config("huge")
