@@ -3,7 +3,6 @@ command filter, halt rule, faults), the RealSense import guard and ``guide expor
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import subprocess
 import sys
@@ -16,6 +15,7 @@ from guide.config.base import ConfigError, from_dict
 from guide.config.deploy import ExportConfig, RunnerConfig
 from guide.config.env import CommandFilterConfig
 from guide.config.networks import NetworkConfig
+from guide.config.rl import TrainConfig
 from guide.config.sensors import CameraConfig
 from guide.deploy import metadata as md
 from guide.deploy.export import export_onnx
@@ -49,22 +49,9 @@ TINY = NetworkConfig(
 )
 
 
-@dataclasses.dataclass(frozen=True)
-class _Env:
-    """The parts of an EnvConfig the export reads (camera model, command filter, step)."""
-
-    camera: CameraConfig = CameraConfig()
-    command: CommandFilterConfig = CommandFilterConfig()
-    step_dt: float = 0.1
-
-
-@dataclasses.dataclass(frozen=True)
-class _Train:
-    """The parts of a TrainConfig the export reads."""
-
-    env: _Env = _Env()
-    network: NetworkConfig = TINY
-    variant: str = "full"
+def train_cfg(variant: str = "full") -> TrainConfig:
+    """The run config a checkpoint of the tiny model would carry."""
+    return TrainConfig(network=TINY, variant=variant)
 
 
 def make_model(variant: str = "full", seed: int = 0) -> GuideActorCritic:
@@ -84,7 +71,7 @@ def make_model(variant: str = "full", seed: int = 0) -> GuideActorCritic:
 def exported(tmp_path_factory):
     model = make_model()
     path = tmp_path_factory.mktemp("deploy") / "policy.onnx"
-    meta = export_onnx(model, _Train(), path, git=("abc123", False))
+    meta = export_onnx(model, train_cfg(), path, git=("abc123", False))
     return model, path, meta
 
 
@@ -150,26 +137,26 @@ def test_export_records_parity_and_refuses_bad_requests(exported, tmp_path):
     model, path, meta = exported
     assert meta["parity"]["max_abs_diff"] < 1e-5
     with pytest.raises(ConfigError, match="opset"):
-        export_onnx(model, _Train(), tmp_path / "x.onnx", ExportConfig(opset=13))
+        export_onnx(model, train_cfg(), tmp_path / "x.onnx", ExportConfig(opset=13))
     oracle = GuideActorCritic(TINY, "gt-train", OBS_SHAPES)
     with pytest.raises(ConfigError, match="ground truth"):
-        export_onnx(oracle, _Train(variant="gt-train"), tmp_path / "y.onnx")
+        export_onnx(oracle, train_cfg(variant="gt-train"), tmp_path / "y.onnx")
     with pytest.raises(ConfigError, match="differs"):
-        export_onnx(model, _Train(variant="no-spawn"), tmp_path / "z.onnx")
+        export_onnx(model, train_cfg(variant="no-spawn"), tmp_path / "z.onnx")
     with pytest.raises(ValueError, match="tolerance"):
-        export_onnx(model, _Train(), tmp_path / "w.onnx", ExportConfig(parity_tolerance=-1.0))
+        export_onnx(model, train_cfg(), tmp_path / "w.onnx", ExportConfig(parity_tolerance=-1.0))
 
 
 def test_export_leaves_model_mode_alone(tmp_path):
     model = make_model().train()
-    export_onnx(model, _Train(), tmp_path / "p.onnx", ExportConfig(parity_steps=2))
+    export_onnx(model, train_cfg(), tmp_path / "p.onnx", ExportConfig(parity_steps=2))
     assert model.training
 
 
 def test_variant_without_target_exports_and_never_halts(tmp_path):
     model = make_model("no-target")
     path = tmp_path / "nt.onnx"
-    meta = export_onnx(model, _Train(variant="no-target"), path, ExportConfig(parity_steps=2))
+    meta = export_onnx(model, train_cfg(variant="no-target"), path, ExportConfig(parity_steps=2))
     assert meta["anchors"]["names"] == ["vel", "spawn"]
     runner = GuidePolicyRunner(path)
     rng = np.random.default_rng(0)
@@ -375,7 +362,7 @@ def test_halt_rule_fires_on_own_target_estimate(tmp_path):
             head.weight.zero_()
             head.bias.copy_(torch.tensor([xy[0], xy[1], 0.3]))
         path = tmp_path / name
-        export_onnx(model, _Train(), path, ExportConfig(parity_steps=2))
+        export_onnx(model, train_cfg(), path, ExportConfig(parity_steps=2))
         return GuidePolicyRunner(path)
 
     rng = np.random.default_rng(0)
@@ -531,3 +518,42 @@ def test_realsense_guard_without_sdk(monkeypatch):
         rsmod.z16_to_metres(raw.astype(np.float32), 0.001)
     with pytest.raises(ValueError, match="depth_scale"):
         rsmod.z16_to_metres(raw, 0.0)
+
+
+def test_guide_export_cli_from_checkpoint(tmp_path, capsys):
+    from guide.cli.main import main as guide_main
+    from guide.config.base import to_dict
+    from guide.rl.checkpoint import FORMAT_VERSION, atomic_save
+
+    cfg = TrainConfig(network=TINY, variant="no-spawn")
+    model = GuideActorCritic(TINY, "no-spawn", OBS_SHAPES)
+    ckpt = tmp_path / "last.pt"
+    atomic_save(
+        {
+            "format_version": FORMAT_VERSION,
+            "iteration": 3,
+            "model": model.state_dict(),
+            "optimizer": {},
+            "config": to_dict(cfg),
+            "rng": {},
+            "meta": {
+                "obs_shapes": {k: list(v) for k, v in OBS_SHAPES.items()},
+                "value_groups": ["sparse", "dense"],
+            },
+        },
+        ckpt,
+    )
+    out = tmp_path / "sub" / "policy.onnx"
+    assert guide_main(["export", "--checkpoint", str(ckpt), "--out", str(out)]) == 0
+    assert "variant no-spawn" in capsys.readouterr().out
+    meta = md.read_metadata(out)
+    assert meta["variant"] == "no-spawn" and meta["anchors"]["names"] == ["vel", "goal"]
+    assert meta["camera"] == to_dict(cfg.env.camera)
+    assert meta["timing"]["control_dt"] == pytest.approx(cfg.env.step_dt)
+    runner = GuidePolicyRunner(out)
+    rng = np.random.default_rng(0)
+    runner.reset([2.0, 0.0, 0.0])
+    runner.push_proprio(frames_for(rng, 1))
+    assert runner.step(depth_for(rng, runner.camera)).ok
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        guide_main(["export", "--checkpoint", str(tmp_path / "nope.pt"), "--out", str(out)])

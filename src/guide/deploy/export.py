@@ -247,7 +247,7 @@ def build_metadata(
     git_hash, dirty = git if git is not None else git_revision()
     step_dt = float(getattr(env_cfg, "step_dt", 0.1))
     n_high = int(spec.obs_shapes["prop_high"][0])
-    proprio_dt = 0.005
+    proprio_dt = float(getattr(getattr(env_cfg, "locomotion", None), "dt", 0.005))
     depth_hw = [int(spec.obs_shapes["depth"][-2]), int(spec.obs_shapes["depth"][-1])]
     shape_of = {k: [1, *spec.obs_shapes[k]] for k in ACTOR_INPUTS}
     meta: dict[str, Any] = {
