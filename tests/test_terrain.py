@@ -305,3 +305,15 @@ def test_geodesic_path_follows_the_field():
     walled = layout_from_boxes([[5.95, 0.0, 6.05, 12.0, 0.0, 1.5]])
     with pytest.raises(ValueError, match="not reachable"):
         walled.geodesic_path(np.array([3.0, 6.0]), np.array([9.0, 6.0]))
+
+
+def test_config_round_trips_and_overrides():
+    from guide.config.base import from_dict, override, to_dict
+
+    cfg = TerrainConfig()
+    assert from_dict(TerrainConfig, to_dict(cfg)) == cfg
+    tall = override(cfg, {"wall_height": 2.0, "maze_cells_hard": 6})
+    lay = generate_layout("maze", 1.0, 0, tall)
+    assert lay.maze_shape == (6, 6) and np.allclose(lay.boxes[:, 5], 2.0)
+    with pytest.raises(ConfigError, match="valid fields"):
+        override(cfg, {"wall_hieght": 2.0})
