@@ -4,6 +4,10 @@ Randomness is counter-based: every draw is a hash of ``(env seed, frame counter,
 region index)`` (Warp's PCG ``rand_init``), so the noise of a frame depends only on the env's
 seed and how many frames that env has seen — not on N, on thread splitting or on the device
 order — and there is no per-env Python loop. Each env's counter advances by one per call.
+
+Gaussian draws read a 2^16-entry table of standard-normal quantiles at a hashed 16-bit index
+(one 32-bit hash per two pixels): exact mean 0 and variance 1, tails to about +-4.3 sigma, and
+~4x cheaper on CPU than Box-Muller (log, sqrt, sin, cos per pair).
 """
 
 from __future__ import annotations
@@ -75,10 +79,11 @@ def _noise_kernel(
     do_quant: int,
     step: float,
     far: float,
+    gauss_table: wp.array(dtype=float),
     out: wp.array2d(dtype=float),
 ):
-    # One thread per image row: the frame key, the row's dropout spans and one Box-Muller pair
-    # per two pixels are computed once, not per pixel.
+    # One thread per image row: the frame key and the row's dropout spans are computed once;
+    # each 32-bit hash gives two Gaussian draws (16 bits each) from a quantile table.
     tid = wp.tid()
     k = tid // height
     i = tid - k * height
@@ -86,21 +91,19 @@ def _noise_kernel(
     st = wp.rand_init(_frame_key(env_seed[n], counter[n]), i)
     row = i * width
     inv_step = 1.0 / step
-    g1 = wp.float32(0.0)
+    bits = wp.int32(0)
     for j in range(width):
         d = depth[n, row + j]
         if do_gauss != 0:
             # Draw for every pixel (valid or not) so a pixel's noise does not depend on others.
+            idx = wp.int32(0)
             if j % 2 == 0:
-                u1 = 1.0 - wp.randf(st)  # (0, 1]
-                u2 = wp.randf(st)
-                rad = wp.sqrt(-2.0 * wp.log(u1))
-                g0 = rad * wp.cos(6.283185307179586 * u2)
-                g1 = rad * wp.sin(6.283185307179586 * u2)
-                if d < far:
-                    d = d + sigma * g0
-            elif d < far:
-                d = d + sigma * g1
+                bits = wp.randi(st)
+                idx = bits & 65535
+            else:
+                idx = (bits >> 16) & 65535
+            if d < far:
+                d = d + sigma * gauss_table[idx]
         if do_quant != 0:
             d = wp.floor(d * inv_step + 0.5) * step
         out[n, row + j] = d
@@ -114,6 +117,18 @@ def _noise_kernel(
             if i >= q[0] and i < q[2]:
                 for j in range(q[1], q[3]):
                     out[n, row + j] = dropped
+
+
+GAUSS_TABLE_BITS = 16
+
+
+def gaussian_table(bits: int = GAUSS_TABLE_BITS) -> np.ndarray:
+    """``(2**bits,)`` float32 standard-normal quantiles ``Phi^-1((k + 0.5) / 2**bits)``,
+    rescaled to unit variance: a uniform random index into it is a N(0, 1) draw (tails to
+    about +-4.3 sigma at 16 bits)."""
+    u = (torch.arange(2**bits, dtype=torch.float64) + 0.5) / 2**bits
+    z = torch.special.ndtri(u)
+    return (z / z.pow(2).mean().sqrt()).to(torch.float32).numpy()
 
 
 def env_seeds(seed: int, num_envs: int) -> np.ndarray:
@@ -167,6 +182,8 @@ class DepthNoise:
         threads = num_threads if num_threads is not None else min(os.cpu_count() or 1, 2)
         self.num_threads = 1 if self.device.type == "cuda" else max(1, int(threads))
         self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
+        self._table_t = torch.as_tensor(gaussian_table(), device=self.device)
+        self._table = wp.from_torch(self._table_t)
         wp.load_module(__name__, device="cpu" if self.device.type == "cpu" else str(self.device))
 
     def __del__(self) -> None:
@@ -234,7 +251,7 @@ class DepthNoise:
         launch_frames(
             _noise_kernel, n, h,
             lambda a: [x_wp, seed_wp, cnt_wp, rects_wp, a, h, w, int(do_g), float(c.sigma),
-                       int(do_d), int(do_q), float(c.quant_step), far_m, out_wp],
+                       int(do_d), int(do_q), float(c.quant_step), far_m, self._table, out_wp],
             self.device, self._pool, self.num_threads,
         )  # fmt: skip
         if advance:
