@@ -22,8 +22,10 @@ from typing import Any
 import mujoco
 import mujoco.batch
 import numpy as np
+import torch
 
 from guide.config.mujoco import MujocoConfig
+from guide.robot.mujoco_controller import TrotController
 
 log = logging.getLogger(__name__)
 
@@ -106,3 +108,256 @@ def quat_to_rot(quat: np.ndarray) -> np.ndarray:
         ),
         -2,
     )
+
+
+def _yaw_quat(yaw: np.ndarray) -> np.ndarray:
+    """``(M,)`` yaw [rad] -> ``(M, 4)`` quaternions ``(w, x, y, z)`` about world z."""
+    return np.stack((np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)), axis=-1)
+
+
+class MujocoLocomotion:
+    """Lite3 rigid-body physics behind the ``LocomotionBackend`` interface.
+
+    Args:
+        cfg: :class:`MujocoConfig` (None: defaults).
+        num_envs: N.
+        device: torch device of every tensor returned (physics itself runs on the CPU).
+        seed: seeds the reset joint noise and the sensor noise (own generator).
+        collision: ``guide.robot.collision.CollisionMap`` or None; only its ``env_tile (N,)`` is
+            read (which tile each env is on), at construction and on every ``reset``.
+        world: ``guide.terrain.TerrainWorld`` or None (open floor); its ``boxes_w (K, 6)`` and
+            ``box_tile (K,)`` become static MuJoCo boxes, one compiled model per tile.
+    """
+
+    def __init__(
+        self,
+        cfg: MujocoConfig | None,
+        num_envs: int,
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+        collision: Any | None = None,
+        world: Any | None = None,
+    ) -> None:
+        from guide.robot.backend import PROPRIO_DIM, LocomotionStep
+
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if collision is not None and world is None:
+            raise ValueError(
+                "MujocoLocomotion needs the TerrainWorld (world=...) to build wall boxes when a "
+                "CollisionMap is given"
+            )
+        if PROPRIO_DIM != PROPRIO_DIM_MJ:
+            raise RuntimeError(f"proprio layout changed: {PROPRIO_DIM} != {PROPRIO_DIM_MJ}")
+        self._step_cls = LocomotionStep
+        self.cfg = cfg or MujocoConfig()
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.dt = self.cfg.control_dt
+        self.substeps = self.cfg.substeps_per_policy_step
+        self.seed = seed
+        self.collision = collision
+        self.world = world
+        self._gen = torch.Generator().manual_seed(int(seed))
+        self._models: dict[int, Any] = {}
+        self._n_boxes = 0
+        if world is not None:
+            counts = np.bincount(np.asarray(world.box_tile), minlength=world.num_tiles)
+            self._n_boxes = int(counts.max()) if counts.size else 0
+        self._tile = np.zeros(num_envs, np.int64)
+        if collision is not None:
+            self._tile = collision.env_tile.detach().cpu().numpy().astype(np.int64).copy()
+        base = self._model_for(int(self._tile[0]))
+        self.model = base
+        self.batch = mujoco.batch.Batch(base, num_envs, nthread=self.cfg.nthread, persistent=True)
+        self._apply_models()
+        self.qpos = self.batch.bind("qpos")
+        self.qvel = self.batch.bind("qvel")
+        self.controller = TrotController(self.cfg, num_envs, "cpu")
+        self._q_stand = self.controller.standing_pose().numpy().astype(np.float64)
+        self.q_target = torch.as_tensor(self._q_stand, dtype=torch.float32).repeat(num_envs, 1)
+        self.cmd_prev = torch.zeros(num_envs, 3)
+        self._torques = np.zeros((num_envs, 12))
+        self._qacc = np.zeros((num_envs, 12))
+        self._touch = np.zeros((num_envs, 4))
+        self.reset(
+            torch.arange(num_envs),
+            torch.zeros(num_envs, 3),
+        )
+
+    # ------------------------------------------------------------------------------------------
+    def _model_for(self, tile: int) -> Any:
+        if tile not in self._models:
+            boxes = None
+            if self.world is not None:
+                mask = np.asarray(self.world.box_tile) == tile
+                boxes = np.asarray(self.world.boxes_w, np.float64)[mask]
+            self._models[tile] = build_model(self.cfg, boxes, self._n_boxes)
+        return self._models[tile]
+
+    def _apply_models(self) -> None:
+        if self.world is None:
+            return
+        self.batch.set_models([self._model_for(int(t)) for t in self._tile])
+
+    def _sync_tiles(self) -> None:
+        if self.collision is None:
+            return
+        tiles = self.collision.env_tile.detach().cpu().numpy().astype(np.int64)
+        if not np.array_equal(tiles, self._tile):
+            self._tile = tiles.copy()
+            self._apply_models()
+
+    # ------------------------------------------------------------------------------------------
+    def reset(self, env_ids: torch.Tensor, pose_w: torch.Tensor) -> None:
+        """Place envs ``env_ids (M,)`` standing still at ``pose_w (M, 3) = [x, y, yaw]`` (world).
+
+        The robot is dropped 5 mm above its standing height in the controller's standing pose
+        (plus ``cfg.init_noise_q`` uniform joint noise from the backend's generator).
+        """
+        ids = torch.as_tensor(env_ids).to(torch.long).reshape(-1).cpu()
+        pose = torch.as_tensor(pose_w, dtype=torch.float64).reshape(-1, 3).cpu().numpy()
+        if pose.shape[0] != ids.shape[0]:
+            raise ValueError(f"pose_w must be ({ids.shape[0]}, 3), got {tuple(pose_w.shape)}")
+        if ids.numel() == 0:
+            return
+        if int(ids.min()) < 0 or int(ids.max()) >= self.num_envs:
+            raise ValueError(f"env_ids must be in [0, {self.num_envs - 1}]")
+        self._sync_tiles()
+        idn = ids.numpy()
+        self.batch.reset(idn, stage=int(mujoco.mjtStage.mjSTAGE_NONE))
+        m = len(idn)
+        q = np.broadcast_to(self._q_stand, (m, 12)).copy()
+        if self.cfg.init_noise_q > 0:
+            u = torch.rand(m, 12, generator=self._gen, dtype=torch.float64).numpy()
+            q += self.cfg.init_noise_q * (2 * u - 1)
+        qpos = np.zeros((m, 19))
+        qpos[:, 0:2] = pose[:, :2]
+        qpos[:, 2] = self.cfg.base_height + 0.005
+        qpos[:, 3:7] = _yaw_quat(pose[:, 2])
+        qpos[:, 7:] = q
+        self.qpos[idn] = qpos
+        self.qvel[idn] = 0.0
+        self.batch.forward(idn)
+        self.controller.reset(ids)
+        self.q_target[ids] = torch.as_tensor(q, dtype=torch.float32)
+        self.cmd_prev[ids] = 0.0
+        self._torques[idn] = 0.0
+        self._qacc[idn] = 0.0
+        self._touch[idn] = 1e3
+
+    # ------------------------------------------------------------------------------------------
+    def _state(self) -> dict[str, np.ndarray]:
+        qpos, qvel = self.qpos, self.qvel
+        rot = quat_to_rot(qpos[:, 3:7])
+        return {
+            "pos": qpos[:, :3].copy(),
+            "rot": rot,
+            "lin_vel_b": np.einsum("nji,nj->ni", rot, qvel[:, :3]),
+            "ang_vel_b": qvel[:, 3:6].copy(),
+            "gravity_b": -rot[:, 2, :],
+            "q": qpos[:, 7:].copy(),
+            "dq": qvel[:, 6:].copy(),
+        }
+
+    def _t(self, x: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(x), dtype=dtype).to(self.device)
+
+    def observe(self, t_ep: torch.Tensor) -> torch.Tensor:
+        """``(N, 46)`` proprio frame of the current state with episode time ``t_ep (N,)`` [s]."""
+        s = self._state()
+        frame = np.concatenate(
+            (
+                np.zeros((self.num_envs, 1)),
+                self.cmd_prev.numpy(),
+                s["ang_vel_b"],
+                s["gravity_b"],
+                s["q"],
+                s["dq"],
+                self.q_target.numpy(),
+            ),
+            axis=1,
+        )
+        out = self._t(frame)
+        out[:, 0] = torch.as_tensor(t_ep, dtype=torch.float32, device=self.device)
+        return out
+
+    def step(self, cmd: torch.Tensor, t_ep: torch.Tensor) -> Any:
+        """Advance every env by one policy step (``cfg.substeps_per_policy_step`` 200 Hz ticks).
+
+        Args:
+            cmd: ``(N, 3)`` filtered command ``[vx, vy, wz]`` [m/s, m/s, rad/s], body frame.
+            t_ep: ``(N,)`` episode time at the start of the step [s]; frame ``j`` carries
+                ``t_ep + (j + 1) * dt``.
+
+        Returns:
+            ``guide.robot.backend.LocomotionStep`` (tensors on ``device``).
+        """
+        cfg = self.cfg
+        n = self.num_envs
+        cmd_c = torch.as_tensor(cmd, dtype=torch.float32).detach().cpu()
+        if cmd_c.shape != (n, 3):
+            raise ValueError(f"cmd must be ({n}, 3), got {tuple(cmd_c.shape)}")
+        t0 = torch.as_tensor(t_ep, dtype=torch.float32).detach().cpu().reshape(-1)
+        if t0.shape != (n,):
+            raise ValueError(f"t_ep must be ({n},), got {tuple(t0.shape)}")
+        k, nsub = cfg.controller_decimation, cfg.physics_substeps
+        n_updates = self.substeps // k
+        frames = np.empty((n, self.substeps, PROPRIO_DIM_MJ), np.float64)
+        collided = np.zeros(n, bool)
+        fell = np.zeros(n, bool)
+        cos_tilt = np.cos(cfg.fall_tilt)
+        for u in range(n_updates):
+            s = self._state()
+            q_set, _ = self.controller.update(
+                cmd_c,
+                torch.as_tensor(s["lin_vel_b"], dtype=torch.float32),
+                torch.as_tensor(s["ang_vel_b"], dtype=torch.float32),
+                torch.as_tensor(s["gravity_b"], dtype=torch.float32),
+            )
+            q_np = q_set.numpy().astype(np.float64)  # (N, K, 12)
+            ctrl = np.repeat(q_np, nsub, axis=1)
+            rec = self.batch.rollout(
+                k * nsub, control=ctrl, control_spec=_CTRL_SPEC, record=_RECORD
+            )
+            qpos = rec["qpos"][:, nsub - 1 :: nsub]  # (N, K, 19) at the end of each tick
+            qvel = rec["qvel"][:, nsub - 1 :: nsub]
+            sens = rec["sensordata"]  # every physics step
+            rot = quat_to_rot(qpos[..., 3:7])
+            sl = slice(u * k, (u + 1) * k)
+            frames[:, sl, 1:4] = cmd_c.numpy()[:, None]
+            frames[:, sl, 4:7] = qvel[..., 3:6]
+            frames[:, sl, 7:10] = -rot[..., 2, :]
+            frames[:, sl, 10:22] = qpos[..., 7:]
+            frames[:, sl, 22:34] = qvel[..., 6:]
+            frames[:, sl, 34:46] = q_np
+            collided |= (sens[..., _SENS_WALL] > 0).any(axis=1)
+            tilted = rot[..., 2, 2] < cos_tilt
+            low = qpos[..., 2] < cfg.fall_height
+            fell |= (tilted | low).any(axis=1) | (sens[..., _SENS_TORSO_FLOOR] > 0).any(axis=1)
+            self._torques = rec["actuator_force"][:, -1]
+            self._qacc = rec["qacc"][:, -1, 6:]
+            self._touch = sens[:, -1, _SENS_TOUCH]
+            self.q_target = q_set[:, -1].contiguous()
+        frames[:, :, 0] = t0.numpy()[:, None] + self.dt * np.arange(1, self.substeps + 1)
+        self.cmd_prev = cmd_c.clone()
+        s = self._state()
+        yaw = np.arctan2(s["rot"][:, 1, 0], s["rot"][:, 0, 0])
+        return self._step_cls(
+            frames=self._t(frames),
+            base_pos_w=self._t(s["pos"]),
+            base_rot_w=self._t(s["rot"]),
+            yaw=self._t(yaw),
+            lin_vel_b=self._t(s["lin_vel_b"]),
+            ang_vel_b=self._t(s["ang_vel_b"]),
+            contacts=self._t(self._touch > cfg.contact_force_threshold, torch.bool),
+            torques=self._t(self._torques),
+            joint_acc=self._t(self._qacc),
+            collided=self._t(collided, torch.bool),
+            fell=self._t(fell, torch.bool),
+        )
+
+    @property
+    def base_pos_w(self) -> torch.Tensor:
+        """``(N, 3)`` current base position in the world [m]."""
+        return self._t(self.qpos[:, :3])
