@@ -1,8 +1,9 @@
-"""Configs of the Lite3 locomotion backends: the trot gait, the surrogate, MuJoCo physics.
+"""Configs of the Lite3 locomotion: the trot gait (shared by every backend) and the surrogate.
 
-Imports nothing else of guide. Units are SI (m, s, rad); "per env" ranges ``(lo, hi)`` are
-sampled uniformly for every env at every reset (domain randomization of the low-level
-controller). Timing: physics / proprio sub-step ``dt`` = 0.005 s (200 Hz), controller
+The MuJoCo backend's ``MujocoConfig`` lives in :mod:`guide.config.mujoco` (it reuses
+:class:`GaitConfig`). Imports nothing else of guide. Units are SI (m, s, rad); "per env"
+ranges ``(lo, hi)`` are sampled uniformly for every env at every reset (domain randomization
+of the low-level controller). Timing: physics / proprio sub-step ``dt`` = 0.005 s (200 Hz), controller
 ``dt * control_decimation`` = 0.02 s (50 Hz), policy step ``dt * substeps`` = 0.1 s (10 Hz).
 """
 
@@ -198,43 +199,3 @@ class LocomotionConfig:
             joint_pos_noise=0.0,
             joint_vel_noise=0.0,
         )
-
-
-@dataclasses.dataclass(frozen=True)
-class MujocoConfig:
-    """MuJoCo physics backend (``guide.robot.mujoco_backend``): the same gait tracked by PD."""
-
-    timestep: float = 0.001
-    """MuJoCo integration step [s]; must divide the 0.005 s proprio sub-step."""
-    sub_dt: float = 0.005
-    """Proprio sampling period [s] (200 Hz), as in the surrogate."""
-    substeps: int = 20
-    """Proprio samples per policy step [1]."""
-    control_decimation: int = 4
-    """Proprio samples per gait / PD-target update [1] (50 Hz)."""
-    gait: GaitConfig = dataclasses.field(default_factory=GaitConfig)
-    """Trot gait generator parameters (shared with the surrogate)."""
-    kp: float = 30.0
-    """Joint PD stiffness [N m/rad]."""
-    kd: float = 0.8
-    """Joint PD damping [N m s/rad]."""
-    torque_limit: float = 30.0
-    """Motor torque limit [N m]."""
-    base_velocity_gain: float = 1.0
-    """Gain of the base-twist feedback that the gait's Raibert term closes [1]."""
-    fall_height: float = 0.18
-    """Base height below which the robot counts as fallen [m]."""
-    fall_tilt: float = 1.0
-    """Tilt (angle between body z and world z) above which the robot counts as fallen [rad]."""
-
-    def __post_init__(self) -> None:
-        ratio = self.sub_dt / self.timestep
-        if self.timestep <= 0 or abs(ratio - round(ratio)) > 1e-6:
-            raise ConfigError(
-                f"MujocoConfig.timestep ({self.timestep}) must be > 0 and divide sub_dt "
-                f"({self.sub_dt})"
-            )
-        if self.substeps % self.control_decimation:
-            raise ConfigError("MujocoConfig.substeps must be a multiple of control_decimation")
-        if self.kp <= 0 or self.kd < 0 or self.torque_limit <= 0:
-            raise ConfigError("MujocoConfig needs kp > 0, kd >= 0, torque_limit > 0")

@@ -124,16 +124,14 @@ def leg_ik(foot_b: torch.Tensor, clamp: bool = True) -> torch.Tensor:
     px, py, pz = rel[..., 0], rel[..., 1], rel[..., 2]
     r2 = py * py + pz * pz
     d2 = _D * _D
-    if clamp:
-        r2 = torch.clamp(r2, min=d2 + 1e-6)
-    zp = -torch.sqrt(r2 - d2)
+    zp = -torch.sqrt(torch.clamp(r2 - d2, min=0.0) if clamp else r2 - d2)
     yp = side * _D
     # (py, pz) = Rx(alpha) (yp, zp)
     alpha = torch.atan2(pz, py) - torch.atan2(zp, yp)
     alpha = torch.atan2(torch.sin(alpha), torch.cos(alpha))
     ell2 = px * px + zp * zp
     if clamp:
-        lo, hi = (_L2 - _L1) ** 2 + 1e-6, (_L1 + _L2) ** 2 * (1 - 1e-6)
+        lo, hi = (_L2 - _L1) ** 2 * (1 + 1e-9), (_L1 + _L2) ** 2 * (1 - 1e-9)
         scale = torch.sqrt(torch.clamp(ell2, lo, hi) / torch.clamp(ell2, min=1e-12))
         px, zp, ell2 = px * scale, zp * scale, torch.clamp(ell2, lo, hi)
     cos_k = (ell2 - _L1 * _L1 - _L2 * _L2) / (2 * _L1 * _L2)
