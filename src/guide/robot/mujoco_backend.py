@@ -60,7 +60,7 @@ def build_model(cfg: MujocoConfig, boxes: np.ndarray | None = None, n_boxes: int
         raise ValueError(
             f"boxes must be (K, 6) [xmin, ymin, xmax, ymax, zmin, zmax], got {boxes.shape}"
         )
-    if np.any(boxes[:, 3:5] - boxes[:, 0:2] <= 0) or np.any(boxes[:, 5] <= boxes[:, 4]):
+    if np.any(boxes[:, 2:4] - boxes[:, 0:2] <= 0) or np.any(boxes[:, 5] <= boxes[:, 4]):
         raise ValueError("every box needs xmax > xmin, ymax > ymin, zmax > zmin")
     n_boxes = max(n_boxes, len(boxes))
     spec = mujoco.MjSpec.from_file(model_xml_path())
