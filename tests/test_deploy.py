@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from guide.config.base import ConfigError, from_dict
-from guide.config.deploy import ExportConfig, RunnerConfig
+from guide.config.deploy import ExportConfig, PolicyRunnerConfig
 from guide.config.env import CommandFilterConfig
 from guide.config.networks import NetworkConfig
 from guide.config.rl import TrainConfig
@@ -381,7 +381,7 @@ def test_halt_rule_fires_on_own_target_estimate(tmp_path):
             else:
                 assert np.any(out.cmd != 0)
     # a wider radius makes the far policy halt too
-    wide = GuidePolicyRunner(tmp_path / "far.onnx", config=RunnerConfig(halt_radius=0.21))
+    wide = GuidePolicyRunner(tmp_path / "far.onnx", config=PolicyRunnerConfig(halt_radius=0.21))
     wide.reset([3.0, 0.0, 0.0])
     wide.push_proprio(frames_for(rng, 1))
     assert wide.step(depth_for(rng, wide.camera)).halt
@@ -404,7 +404,7 @@ class _ScriptedSession:
 @pytest.mark.parametrize("latch", [True, False])
 def test_halt_latches_until_reset(exported, latch):
     _, path, _ = exported
-    runner = GuidePolicyRunner(path, config=RunnerConfig(latch_halt=latch))
+    runner = GuidePolicyRunner(path, config=PolicyRunnerConfig(latch_halt=latch))
     goals = [(2.0, 0, 0), (0.1, 0, 0), (2.0, 0, 0), (2.0, 0, 0)]
     runner._sess = _ScriptedSession(runner._sess, goals)
     rng = np.random.default_rng(0)
@@ -557,3 +557,34 @@ def test_guide_export_cli_from_checkpoint(tmp_path, capsys):
     assert runner.step(depth_for(rng, runner.camera)).ok
     with pytest.raises(SystemExit, match="no checkpoint"):
         guide_main(["export", "--checkpoint", str(tmp_path / "nope.pt"), "--out", str(out)])
+
+
+def test_compose_frame_fills_time_and_executed_command(exported):
+    _, path, _ = exported
+    runner = GuidePolicyRunner(path)
+    rng = np.random.default_rng(4)
+    parts = {
+        "ang_vel_b": rng.normal(size=3),
+        "gravity_b": [0.0, 0.0, -1.0],
+        "q": rng.normal(size=12),
+        "dq": rng.normal(size=12),
+        "q_target_prev": rng.normal(size=12),
+    }
+    with pytest.raises(RuntimeError, match="before reset"):
+        runner.compose_frame(**parts)
+    runner.reset([3.0, 0.0, 0.0])
+    f0 = runner.compose_frame(**parts)
+    assert f0[PROPRIO_SLICES["t_ep"]].tolist() == [0.0]
+    assert np.array_equal(f0[PROPRIO_SLICES["a_prev"]], np.zeros(3))
+    assert np.allclose(f0[PROPRIO_SLICES["q"]], parts["q"])
+    assert np.allclose(f0[PROPRIO_SLICES["gravity_b"]], [0, 0, -1])
+    runner.push_proprio(f0)
+    out = runner.step(depth_for(rng, runner.camera))
+    for k in range(1, 21):
+        f = runner.compose_frame(**parts)
+        assert f[0] == pytest.approx(0.005 * k)
+        assert np.array_equal(f[PROPRIO_SLICES["a_prev"]], out.cmd)
+        runner.push_proprio(f)
+    assert runner.compose_frame(**parts, t_ep=7.5)[0] == 7.5
+    with pytest.raises(ValueError, match="dq must have 12"):
+        runner.compose_frame(**{**parts, "dq": np.zeros(11)})

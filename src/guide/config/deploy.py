@@ -30,7 +30,7 @@ class ExportConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class RunnerConfig:
+class PolicyRunnerConfig:
     """Behaviour of ``GuidePolicyRunner`` on the robot (halt rule, fault handling)."""
 
     halt_radius: float = 0.2
@@ -92,5 +92,5 @@ class RealSenseConfig:
 
 
 EXPORT = ExportConfig()
-RUNNER = RunnerConfig()
+RUNNER = PolicyRunnerConfig()
 REALSENSE = RealSenseConfig()

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from guide.config.deploy import RunnerConfig
+from guide.config.deploy import PolicyRunnerConfig
 from guide.deploy.runner import GuidePolicyRunner
 
 OBS_KEYS = ("prop_low", "prop_high", "depth")
@@ -73,7 +73,7 @@ def run_closed_loop(
     onnx_path: str | os.PathLike[str],
     make_env: Callable[[], Any],
     steps: int = 60,
-    config: RunnerConfig | None = None,
+    config: PolicyRunnerConfig | None = None,
     num_threads: int = 1,
 ) -> ClosedLoopResult:
     """Play ``steps`` policy steps with the torch policy and with the runner; compare.

@@ -44,7 +44,7 @@ import torch
 
 import guide
 from guide.config.base import ConfigError, to_dict
-from guide.config.deploy import ExportConfig
+from guide.config.deploy import ExportConfig, PolicyRunnerConfig
 from guide.deploy import metadata as md
 
 log = logging.getLogger(__name__)
@@ -298,7 +298,7 @@ def build_metadata(
         "command_filter": command_filter_params(env_cfg),
         "action": {"names": ["vx", "vy", "wz"], "units": ["m/s", "m/s", "rad/s"], "frame": "body"},
         "anchors": {"names": list(spec.anchors), **{k: ANCHOR_DOC[k] for k in spec.anchors}},
-        "halt_radius": 0.2,
+        "halt_radius": PolicyRunnerConfig().halt_radius,
         "network": to_dict(cfg.network) if hasattr(cfg, "network") else {},
         "parity": dict(parity or {}),
     }

@@ -18,11 +18,13 @@ Exact semantics
 ---------------
 Proprio frames (46 floats, layout ``metadata["observation"]["proprio_slices"]``, joint order
 ``metadata["observation"]["joint_order"]``) are given as the robot measures them, with ``t_ep``
-(s since reset) and ``a_prev`` (the filtered command being executed, i.e. the last ``cmd``)
-filled in by the caller, exactly as the simulator writes them.
+(s since reset; the reset frame is 0) and ``a_prev`` (the filtered command being executed,
+i.e. the last ``cmd``) filled in as the simulator writes them — :meth:`GuidePolicyRunner.
+compose_frame` does that from the raw measurements.
 
-- 200 Hz history ``prop_high`` (20 frames): the last 20 pushed frames, oldest first. After
-  ``reset`` the first pushed frame fills all 20 slots (as the env does on reset).
+- 200 Hz history ``prop_high`` (20 frames): the last 20 pushed frames, oldest first (more than
+  20 between two steps: the older ones are dropped). After ``reset`` the first pushed frame
+  fills all 20 slots (as the env does on reset).
 - 10 Hz history ``prop_low`` (10 frames): at each ``step`` the newest pushed frame is appended;
   at the first step after ``reset`` it fills all 10 slots. Hence ``prop_high[-1] ==
   prop_low[-1]``.
@@ -36,10 +38,12 @@ filled in by the caller, exactly as the simulator writes them.
   240x424 D435i stream for the 60x106 model, k = 4); anything else is a ValueError.
 - The graph runs on the histories, the depth buffer, ``goal0`` and the recurrent state, and
   returns the raw twist and the anchor estimates (``vel``, ``goal``, ``spawn``); the state is
-  carried to the next step. ``cmd = filter_command(raw, prev_cmd, alpha, da_max, a_max)``
+  carried to the next step. (The GUIDE graph encodes only the newest depth frame and keeps the
+  8 frame features in its state, ``depth_feat``, refilled from the first frame after reset —
+  the same window as the depth buffer.) ``cmd = filter_command(raw, prev_cmd, alpha, da_max, a_max)``
   (``guide.robot.command``, parameters from the metadata unless overridden); ``prev_cmd`` is zero
   after ``reset``.
-- Halt rule: when the graph's own target estimate has ``|goal_xy| < RunnerConfig.halt_radius``
+- Halt rule: when the graph's own target estimate has ``|goal_xy| < PolicyRunnerConfig.halt_radius``
   (0.2 m) the output has ``halt=True`` and ``cmd = 0``. With ``latch_halt`` (default) the
   runner stays halted until the next ``reset`` (the graph keeps running, so the estimates stay
   live); ``prev_cmd`` becomes zero. Variants without a target head (``no-target``) never halt.
@@ -55,7 +59,7 @@ Bad input
   becomes zero, so the filter ramps up again from standstill):
 
   - ``"missing_proprio"``: no frame since ``reset``, or fewer than
-    ``RunnerConfig.min_new_proprio_frames`` (15 of 20) new frames since the last good step;
+    ``PolicyRunnerConfig.min_new_proprio_frames`` (15 of 20) new frames since the last good step;
   - ``"nonfinite_proprio"``: a pushed frame had NaN / inf; it was dropped (not stored), and the
     next step reports the fault once;
   - ``"nonfinite_depth"``: the depth frame has NaN / inf pixels;
@@ -78,7 +82,7 @@ import numpy as np
 import onnxruntime as ort
 
 from guide.config.base import from_dict
-from guide.config.deploy import RunnerConfig
+from guide.config.deploy import PolicyRunnerConfig
 from guide.deploy import metadata as md
 from guide.deploy._shared import load_function
 
@@ -141,7 +145,7 @@ class GuidePolicyRunner:
     Args:
         onnx_path: file written by ``guide export`` / :func:`guide.deploy.export_onnx`.
         num_threads: onnxruntime intra-op threads (1 reproduces the paper's onboard budget).
-        config: halt rule and fault handling (:class:`guide.config.deploy.RunnerConfig`).
+        config: halt rule and fault handling (:class:`guide.config.deploy.PolicyRunnerConfig`).
         command_filter: optional override ``{"alpha", "da_max" (3,), "a_max" (3,)}`` of the
             filter parameters stored in the metadata (e.g. a robot's own limits).
         providers: onnxruntime execution providers (default CPU).
@@ -153,7 +157,7 @@ class GuidePolicyRunner:
         self,
         onnx_path: str | os.PathLike[str],
         num_threads: int = 1,
-        config: RunnerConfig | None = None,
+        config: PolicyRunnerConfig | None = None,
         command_filter: Mapping[str, Any] | None = None,
         providers: Sequence[str] | None = None,
     ) -> None:
@@ -162,7 +166,7 @@ class GuidePolicyRunner:
             raise FileNotFoundError(f"no ONNX policy at {path!r}")
         if int(num_threads) < 1:
             raise ValueError(f"num_threads must be >= 1, got {num_threads}")
-        self.config = config or RunnerConfig()
+        self.config = config or PolicyRunnerConfig()
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = int(num_threads)
         opts.inter_op_num_threads = 1
@@ -182,6 +186,12 @@ class GuidePolicyRunner:
         hist = meta["history"]
         self.n_low, self.n_high, self.n_depth = hist["prop_low"], hist["prop_high"], hist["depth"]
         self.proprio_dim = int(meta["observation"]["proprio_dim"])
+        self.proprio_dt = float(meta["timing"]["proprio_dt"])
+        self.control_dt = float(meta["timing"]["control_dt"])
+        slices = meta["observation"]["proprio_slices"]
+        need = {"t_ep", "a_prev", "ang_vel_b", "gravity_b", "q", "dq", "q_target_prev"}
+        if set(slices) != need:
+            raise ValueError(f"metadata proprio_slices {sorted(slices)} differ from {sorted(need)}")
         self.depth_hw = (int(meta["depth_output"][0]), int(meta["depth_output"][1]))
         self.frame_hw = (int(self.camera.height), int(self.camera.width))
 
@@ -265,6 +275,7 @@ class GuidePolicyRunner:
         self._low: np.ndarray | None = None
         self._depth: np.ndarray | None = None
         self._new_frames = 0
+        self._pushed = 0
         self._dropped = 0
         self._step = 0
         self._good_steps = 0
@@ -313,6 +324,53 @@ class GuidePolicyRunner:
         else:
             self._high = np.concatenate([self._high[f.shape[0] :], f], axis=0)
         self._new_frames += int(f.shape[0])
+        self._pushed += int(f.shape[0])
+
+    def compose_frame(
+        self,
+        ang_vel_b: Sequence[float] | np.ndarray,
+        gravity_b: Sequence[float] | np.ndarray,
+        q: Sequence[float] | np.ndarray,
+        dq: Sequence[float] | np.ndarray,
+        q_target_prev: Sequence[float] | np.ndarray,
+        t_ep: float | None = None,
+    ) -> np.ndarray:
+        """Build one ``(46,)`` float32 frame from the robot's measurements, filling in what the
+        simulator writes itself: ``a_prev`` = the command being executed (the last ``cmd``
+        returned by :meth:`step`, zero after ``reset``, a halt or a fault) and ``t_ep``.
+
+        Args:
+            ang_vel_b: (3,) IMU angular velocity, body frame (rad/s).
+            gravity_b: (3,) projected gravity, body frame (unit vector).
+            q: (12,) joint positions in ``metadata["observation"]["joint_order"]`` (rad).
+            dq: (12,) joint velocities (rad/s).
+            q_target_prev: (12,) joint position targets of the previous low-level step (rad).
+            t_ep: seconds since ``reset``; default: frames pushed since reset x ``proprio_dt``
+                (the reset frame is t = 0, as in simulation).
+
+        Raises ValueError naming the field with a wrong length, RuntimeError before reset.
+        """
+        if self._goal0 is None:
+            raise RuntimeError("compose_frame before reset(goal0)")
+        frame = np.zeros(self.proprio_dim, np.float32)
+        t = self._pushed * self.proprio_dt if t_ep is None else float(t_ep)
+        parts = {
+            "t_ep": [t],
+            "a_prev": self._prev_cmd,
+            "ang_vel_b": ang_vel_b,
+            "gravity_b": gravity_b,
+            "q": q,
+            "dq": dq,
+            "q_target_prev": q_target_prev,
+        }
+        for name, (a, b) in self.metadata["observation"]["proprio_slices"].items():
+            v = np.asarray(parts[name], dtype=np.float32).reshape(-1)
+            if v.shape != (b - a,):
+                raise ValueError(
+                    f"{name} must have {b - a} values, got shape {np.shape(parts[name])}"
+                )
+            frame[a:b] = v
+        return frame
 
     # ----------------------------------------------------------------------------- depth
     def preprocess(self, depth_m: np.ndarray) -> np.ndarray:
