@@ -588,3 +588,25 @@ def test_compose_frame_fills_time_and_executed_command(exported):
     assert runner.compose_frame(**parts, t_ep=7.5)[0] == 7.5
     with pytest.raises(ValueError, match="dq must have 12"):
         runner.compose_frame(**{**parts, "dq": np.zeros(11)})
+
+
+def test_nonfinite_graph_output_is_a_fault(exported):
+    _, path, _ = exported
+    runner = GuidePolicyRunner(path)
+    real = runner._sess
+
+    class NaNSession:
+        def run(self, names, feed):
+            outs = real.run(names, feed)
+            outs[0] = np.full_like(outs[0], np.nan)
+            return outs
+
+    rng = np.random.default_rng(0)
+    runner.reset([3.0, 0.0, 0.0])
+    runner.push_proprio(frames_for(rng, 1))
+    runner._sess = NaNSession()
+    out = runner.step(depth_for(rng, runner.camera))
+    assert out.fault == "nonfinite_output" and np.array_equal(out.cmd, np.zeros(3))
+    runner._sess = real  # the state did not take the bad step: the next one is the first
+    good = runner.step(depth_for(rng, runner.camera))
+    assert good.ok and runner.observation()["prop_low"].shape == (1, 10, 46)

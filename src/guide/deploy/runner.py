@@ -23,8 +23,9 @@ i.e. the last ``cmd``) filled in as the simulator writes them — :meth:`GuidePo
 compose_frame` does that from the raw measurements.
 
 - 200 Hz history ``prop_high`` (20 frames): the last 20 pushed frames, oldest first (more than
-  20 between two steps: the older ones are dropped). After ``reset`` the first pushed frame
-  fills all 20 slots (as the env does on reset).
+  20 between two steps: the older ones are dropped). After ``reset`` the ring starts filled
+  with the first pushed frame and later frames shift in, so pushing exactly one frame before
+  the first step reproduces the env's reset observation (the first frame repeated).
 - 10 Hz history ``prop_low`` (10 frames): at each ``step`` the newest pushed frame is appended;
   at the first step after ``reset`` it fills all 10 slots. Hence ``prop_high[-1] ==
   prop_low[-1]``.
