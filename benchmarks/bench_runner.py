@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -125,7 +126,11 @@ def main() -> None:
         for preset in args.presets:
             results[preset] = bench(preset, args.steps, args.warmup, args.depth_k, Path(tmp))
     h, w = 60 * args.depth_k, 106 * args.depth_k
-    print(f"runner latency per 10 Hz step, batch 1, 1 thread, depth {h}x{w} (ms; noisy machine)")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"runner latency per 10 Hz step, batch 1, 1 thread, depth {h}x{w} (ms); load average "
+        f"{load:.1f} on {os.cpu_count()} cores (a loaded machine inflates every figure)"
+    )
     print(f"{'preset':<8} {'what':<11} {'median':>8} {'p99':>8}")
     for preset, r in results.items():
         print(f"{preset:<8} actor parameters: {int(r['actor_params']['median']):,}")
@@ -139,6 +144,7 @@ def main() -> None:
             "runner_preprocess_ms": {k: r["preprocess"] for k, r in results.items()},
             "torch_act_ms": {k: r["torch_act"] for k, r in results.items()},
             "sizes": {"batch": 1, "threads": 1, "depth_hw": [h, w], "steps": args.steps},
+            "load_average": load,
         }
         args.json.write_text(json.dumps(doc, indent=2))
 
