@@ -319,3 +319,19 @@ def test_play_cli_writes_png(tmp_path):
                  "--min-dist", "2", "--max-dist", "4"]) == 0  # fmt: skip
     assert out.stat().st_size > 10_000
     assert main(["--steps", "0", "--png", str(out)]) == 2
+
+
+def test_mujoco_backend_runs_the_same_env():
+    env = make_env(
+        "smoke",
+        num_envs=1,
+        seed=0,
+        locomotion_backend="mujoco",
+        episodes=[empty_episode((3.0, 6.0, 0.0), (8.0, 6.0, 0.0))],
+    )
+    for _ in range(8):
+        obs, rew, term, trunc, extras = env.step(torch.tensor([[0.6, 0.0, 0.0]]))
+    assert all(torch.isfinite(v).all() for v in obs.values())
+    assert {k: tuple(v.shape[1:]) for k, v in obs.items()} == env.obs_shapes
+    assert float(extras["terms"]["euclidean_progress"][0]) >= 0.0
+    assert float(env.d_euc_best[0]) < 5.0 - 0.1  # it walked towards the goal

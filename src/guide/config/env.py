@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 from guide.config.base import ConfigError, select
+from guide.config.mujoco import MujocoConfig
 from guide.config.robot import LocomotionConfig
 from guide.config.sensors import CameraConfig, DepthNoiseConfig
 from guide.config.terrain import TerrainConfig
@@ -193,6 +194,11 @@ class EnvConfig:
     """Synthetic depth noise (Gaussian, dropout, quantization)."""
     locomotion: LocomotionConfig = dataclasses.field(default_factory=LocomotionConfig)
     """The surrogate locomotion controller (sub-step, sub-steps per policy step, noise)."""
+    locomotion_backend: str = "surrogate"
+    """``"surrogate"`` (batched torch model, training) or ``"mujoco"`` (Lite3 rigid-body physics,
+    sim-to-sim evaluation); both implement ``guide.robot.backend.LocomotionBackend``."""
+    mujoco: MujocoConfig = dataclasses.field(default_factory=MujocoConfig)
+    """The MuJoCo backend's physics and controller settings (used when selected)."""
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
     """Reward weights and parameters."""
     command: CommandFilterConfig = dataclasses.field(default_factory=CommandFilterConfig)
@@ -244,6 +250,11 @@ class EnvConfig:
         if self.invalid_action not in ("raise", "zero"):
             raise ConfigError(
                 f"EnvConfig.invalid_action must be 'raise' or 'zero', got {self.invalid_action!r}"
+            )
+        if self.locomotion_backend not in ("surrogate", "mujoco"):
+            raise ConfigError(
+                "EnvConfig.locomotion_backend must be 'surrogate' or 'mujoco', got "
+                f"{self.locomotion_backend!r}"
             )
         if self.depth_backend not in ("warp", "extrusion"):
             raise ConfigError(

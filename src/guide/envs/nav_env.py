@@ -139,7 +139,21 @@ class NavEnv:
         ]
         self.tile = torch.zeros(n, dtype=torch.long, device=dev)
         self.collision = CollisionMap.from_world(self.world, self.tile)
-        self.locomotion = SurrogateLocomotion(cfg.locomotion, n, dev, self.seed, self.collision)
+        if cfg.locomotion_backend == "mujoco":
+            from guide.robot.mujoco_backend import MujocoLocomotion
+
+            self.locomotion = MujocoLocomotion(
+                cfg.mujoco, n, dev, self.seed, self.collision, world=self.world
+            )
+        else:
+            self.locomotion = SurrogateLocomotion(cfg.locomotion, n, dev, self.seed, self.collision)
+        loco_dt = self.locomotion.dt * self.locomotion.substeps
+        if abs(loco_dt - self.step_dt) > 1e-9 or self.locomotion.substeps != cfg.prop_high_frames:
+            raise ValueError(
+                f"the {cfg.locomotion_backend} backend steps {self.locomotion.substeps} x "
+                f"{self.locomotion.dt} s per policy step; the env expects {cfg.prop_high_frames} "
+                f"x {cfg.locomotion.dt} s (EnvConfig.locomotion)"
+            )
         self.renderer = DepthRenderer(cfg.camera, self.world, dev, backend=cfg.depth_backend)
         self.depth_noise = DepthNoise(cfg.depth_noise, n, seed=self.seed + 7, device=dev)
         self._occ = self.world.occupancy
@@ -667,14 +681,13 @@ class NavEnv:
                 f"env state is for {state['num_envs']} envs, this env has {self.num_envs}"
             )
         for k, v in state["tensors"].items():
-            getattr(self, k).copy_(v) if k == "tile" else setattr(
-                self, k, v.to(self.device).clone()
-            )
+            if k == "tile":  # shared with the collision map: copy in place
+                self.tile.copy_(v)
+            else:
+                setattr(self, k, v.to(self.device).clone())
         self.returns = {g: v.to(self.device).clone() for g, v in state["returns"].items()}
         self._obs = {k: v.to(self.device).clone() for k, v in state["obs"].items()}
-        self._gen.set_state(
-            state["generator"].cpu() if self.device.type == "cpu" else state["generator"]
-        )
+        self._gen.set_state(state["generator"].cpu())  # generator states are CPU byte tensors
         self._np_rng.bit_generator.state = state["np_rng"]
         self.terrain_curriculum.row.copy_(state["terrain_row"])
         self.goal_curriculum.load_state_dict(state["goal_curriculum"])
@@ -730,6 +743,8 @@ def _load_tensor_state(obj: Any, state: dict[str, Any]) -> None:
     for key, value in state.items():
         owner, _, name = key.rpartition(".")
         target = getattr(obj, owner) if owner else obj
+        if target is None:  # a dataclass attribute that is unset here (e.g. a cached plan)
+            continue
         current = getattr(target, name)
         if isinstance(current, torch.Tensor) and current.shape == value.shape:
             current.copy_(value)
