@@ -1,0 +1,314 @@
+"""Controllers the benchmark runner can drive: a trained policy and two baselines.
+
+Every controller is batched over the env's N envs and has the same two methods:
+
+* ``reset(done (N,) bool)`` — forget the state of the envs whose episode restarted;
+* ``act(obs) -> (action (N, 3), anchors | None)`` — the raw twist ``[vx, vy, wz]`` for the
+  env's command filter, and the anchor predictions ``{"vel", "goal", "spawn"}`` (N, 3) each
+  where the controller makes them (the policy, and the classical baseline's dead reckoning).
+
+Baselines:
+
+* :class:`OracleController` — privileged upper bound: the shortest path on the true,
+  footprint-inflated map (8-connected Dijkstra from the goal, string-pulled by line of sight),
+  followed by pure pursuit through the same command filter and locomotion model.
+* :class:`ClassicalController` — a non-learned goal-initialized baseline with the policy's own
+  inputs only: dead reckoning of the goal from the executed command history (``a_prev``) and the
+  gyro yaw rate in the 200 Hz frames, plus depth-reactive obstacle avoidance with Bug-style wall
+  following.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from guide.robot.backend import PROPRIO_SLICES
+
+
+def _wrap(a: torch.Tensor) -> torch.Tensor:
+    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
+
+
+class PolicyController:
+    """A trained :class:`guide.networks.GuideActorCritic` with its recurrent state.
+
+    Args:
+        model: the actor-critic (eval mode).
+        num_envs: N.
+        device: torch device.
+        deterministic: use the mean action.
+        generator: action-noise generator when not deterministic.
+    """
+
+    def __init__(
+        self,
+        model,
+        num_envs: int,
+        device: torch.device | str,
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        self.model = model
+        self.deterministic = deterministic
+        self.generator = generator
+        self.state = model.initial_state(num_envs, device)
+
+    def reset(self, done: torch.Tensor) -> None:
+        self.state = self.model.reset_state(self.state, done)
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor]):
+        out = self.model.act(
+            obs, self.state, deterministic=self.deterministic, generator=self.generator
+        )
+        self.state = out.state
+        return out.action, out.anchors
+
+
+class OracleController:
+    """Shortest path on the true map, followed by pure pursuit (privileged; reads the env).
+
+    Args:
+        env: the :class:`guide.envs.NavEnv` it drives (reads tiles, poses and goals).
+        clearance: radius of the string-pulling line-of-sight test [m].
+        plan_radii: footprint radii tried in turn for the grid path [m] (largest that connects).
+        reach: distance at which a waypoint counts as reached [m].
+        v_max: cruise speed [m/s]; turn gain and limits below.
+    """
+
+    def __init__(
+        self,
+        env,
+        clearance: float = 0.4,
+        reach: float = 0.35,
+        v_max: float = 1.0,
+        k_turn: float = 2.0,
+        wz_max: float = 0.8,
+        final_radius: float = 0.6,
+        plan_radii: tuple[float, ...] = (0.5, 0.4, 0.3),
+    ) -> None:
+        self.env = env
+        self.plan_radii = plan_radii
+        self.clearance = clearance
+        self.reach = reach
+        self.v_max = v_max
+        self.k_turn = k_turn
+        self.wz_max = wz_max
+        self.final_radius = final_radius
+        n = env.num_envs
+        self.waypoints = torch.zeros((n, 1, 2), device=env.device)
+        self.count = torch.ones(n, dtype=torch.long, device=env.device)
+        self.index = torch.zeros(n, dtype=torch.long, device=env.device)
+        self.reset(torch.ones(n, dtype=torch.bool, device=env.device))
+
+    def _plan(self, i: int) -> np.ndarray:
+        env = self.env
+        layout = env.world.layouts[int(env.tile[i])]
+        start = env.spawn_l[i, :2].cpu().numpy().astype(np.float64)
+        goal = env.goal_l[i, :2].cpu().numpy().astype(np.float64)
+        # plan with as much clearance as the passages allow (shortest paths hug corners)
+        path = None
+        for radius in self.plan_radii:
+            try:
+                path = layout.geodesic_path(start, goal, radius=radius, resolution=0.1)
+                break
+            except ValueError:
+                continue
+        if path is None:
+            return np.stack([start, goal])
+        # string pulling: from each kept point jump to the farthest point still in sight
+        keep = [0]
+        while keep[-1] < len(path) - 1:
+            k = keep[-1]
+            sight = layout.line_of_sight(path[k], path[k + 1 :], radius=self.clearance)
+            far = np.flatnonzero(sight)
+            keep.append(k + 1 + (int(far.max()) if far.size else 0))
+        return path[keep[1:]] if len(keep) > 1 else path[-1:]
+
+    def reset(self, done: torch.Tensor) -> None:
+        ids = done.nonzero().flatten().tolist()
+        if not ids:
+            return
+        plans = {i: self._plan(i) for i in ids}
+        longest = max(max(len(p) for p in plans.values()), self.waypoints.shape[1])
+        if longest > self.waypoints.shape[1]:
+            pad = self.waypoints[:, -1:].expand(-1, longest - self.waypoints.shape[1], -1)
+            self.waypoints = torch.cat([self.waypoints, pad], dim=1)
+        for i, p in plans.items():
+            t = torch.as_tensor(p, dtype=torch.float32, device=self.env.device)
+            self.waypoints[i, : len(p)] = t
+            self.waypoints[i, len(p) :] = t[-1]
+            self.count[i] = len(p)
+            self.index[i] = 0
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor]):
+        env = self.env
+        n = env.num_envs
+        rows = torch.arange(n, device=env.device)
+        xy = env.world.to_tile(env.tile, env.base_pos_w[:, :2])
+        yaw = env.base_yaw
+        last = self.count - 1
+        for _ in range(4):  # advance past reached waypoints (at most a few per step)
+            d = torch.linalg.vector_norm(self.waypoints[rows, self.index] - xy, dim=-1)
+            self.index = torch.where(
+                (d < self.reach) & (self.index < last), self.index + 1, self.index
+            )
+        target = self.waypoints[rows, self.index]
+        delta = target - xy
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        dx_b = c * delta[:, 0] + s * delta[:, 1]
+        dy_b = -s * delta[:, 0] + c * delta[:, 1]
+        dist = torch.hypot(dx_b, dy_b)
+        bearing = torch.atan2(dy_b, dx_b)
+        wz = (self.k_turn * bearing).clamp(-self.wz_max, self.wz_max)
+        align = torch.clamp(torch.cos(bearing), min=0.0) ** 4
+        vx = self.v_max * align * torch.clamp(dist / 0.8, max=1.0)
+        vy = (0.8 * dy_b).clamp(-0.3, 0.3) * align
+        # final approach: hold position with body-frame P control and turn to the goal yaw
+        final = (self.index == last) & (dist < self.final_radius)
+        yaw_err = _wrap(env.goal_l[:, 2] - yaw)
+        fx = (1.5 * dx_b).clamp(-0.4, 0.4)
+        fy = (1.5 * dy_b).clamp(-0.3, 0.3)
+        fw = (1.5 * yaw_err).clamp(-self.wz_max, self.wz_max)
+        action = torch.stack(
+            [torch.where(final, fx, vx), torch.where(final, fy, vy), torch.where(final, fw, wz)], -1
+        )
+        return action, None
+
+
+class ClassicalController:
+    """Dead reckoning + depth-reactive Bug-style wall following, from the policy's inputs only.
+
+    Dead reckoning integrates, at 200 Hz, the executed command ``a_prev`` (vx, vy) and the
+    gyro's yaw rate of every proprio frame, so the goal estimate drifts as the real robot's
+    tracking differs from its commands. Obstacles come from the depth rows above the horizon
+    (no floor there): the nearest depth per image column. The robot turns toward the estimated
+    goal and walks when that direction is open; when blocked it follows the obstacle on one side
+    (the side away from the goal bearing) until it is closer to the goal than where it hit.
+
+    Args:
+        camera: the env's :class:`guide.config.sensors.CameraConfig`.
+        num_envs, device: batch and device.
+        v_max: cruise speed [m/s]; other gains are documented inline.
+    """
+
+    def __init__(
+        self,
+        camera,
+        num_envs: int,
+        device: torch.device | str,
+        proprio_dt: float = 0.005,
+        v_max: float = 0.7,
+        stop_distance: float = 0.8,
+        clear_distance: float = 1.3,
+    ) -> None:
+        self.cam = camera
+        self.dt = proprio_dt
+        self.v_max = v_max
+        self.stop = stop_distance
+        self.clear = clear_distance
+        dev = torch.device(device)
+        self.device = dev
+        n = num_envs
+        self.pose = torch.zeros((n, 3), device=dev)  # estimate [x, y, yaw] in the spawn frame
+        self.fresh = torch.ones(n, dtype=torch.bool, device=dev)
+        self.follow = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.side = torch.ones(n, device=dev)  # +1: turn left around the obstacle
+        self.hit_dist = torch.zeros(n, device=dev)
+        # image geometry of the pooled 30 x 43 frame
+        rows, cols = camera.out_height, camera.out_width
+        pool = camera.pool
+        fy = (camera.height / 2) / math.tan(math.radians(camera.vfov_deg / 2))
+        fx = (camera.width / 2) / math.tan(math.radians(camera.hfov_deg / 2))
+        v = (torch.arange(rows, device=dev) + 0.5) * pool + (camera.height - camera.crop_height) / 2
+        u = (torch.arange(cols, device=dev) + 0.5) * pool + (camera.width - camera.crop_width) / 2
+        elevation = -math.radians(camera.pitch_deg) - torch.atan((v - camera.height / 2) / fy)
+        self.upper_rows = elevation > math.radians(2.0)  # rows that cannot see the floor
+        if not bool(self.upper_rows.any()):
+            raise ValueError("camera sees no row above the horizon; ClassicalController needs one")
+        self.azimuth = torch.atan((camera.width / 2 - u) / fx)  # left positive [rad]
+
+    def reset(self, done: torch.Tensor) -> None:
+        d = done.to(torch.bool)
+        self.pose[d] = 0.0
+        self.fresh |= d
+        self.follow &= ~d
+        self.hit_dist[d] = 0.0
+
+    def _integrate(self, prop_high: torch.Tensor) -> None:
+        a = prop_high[..., PROPRIO_SLICES["a_prev"]]  # (N, 20, 3) executed command
+        wz = prop_high[..., PROPRIO_SLICES["ang_vel_b"]][..., 2]  # (N, 20) gyro yaw rate
+        yaw = self.pose[:, 2:3] + torch.cumsum(wz, dim=1) * self.dt
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        dx = (c * a[..., 0] - s * a[..., 1]).sum(1) * self.dt
+        dy = (s * a[..., 0] + c * a[..., 1]).sum(1) * self.dt
+        step = torch.stack([dx, dy, yaw[:, -1] - self.pose[:, 2]], -1)
+        self.pose = torch.where(self.fresh[:, None], self.pose, self.pose + step)
+        self.fresh[:] = False
+
+    def _free_distance(self, depth: torch.Tensor) -> torch.Tensor:
+        cam = self.cam
+        metres = (depth + 0.5) * (cam.far - cam.near) + cam.near  # (N, 30, 43)
+        return metres[:, self.upper_rows].amin(dim=1)  # (N, 43)
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor]):
+        self._integrate(obs["prop_high"])
+        goal0 = obs["goal0"]
+        x, y, yaw = self.pose.unbind(-1)
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        gx, gy = goal0[:, 0] - x, goal0[:, 1] - y
+        g_b = torch.stack([c * gx + s * gy, -s * gx + c * gy, _wrap(goal0[:, 2] - yaw)], -1)
+        dist = torch.linalg.vector_norm(g_b[:, :2], dim=-1)
+        bearing = torch.atan2(g_b[:, 1], g_b[:, 0])
+
+        free = self._free_distance(obs["depth"][:, -1])  # (N, C)
+        az = self.azimuth
+        front = free[:, az.abs() < math.radians(12)].amin(-1)
+        # free distance in the goal's direction (nearest column; far if outside the view)
+        col = torch.argmin((az[None] - bearing[:, None]).abs(), dim=-1)
+        in_view = bearing.abs() < az.abs().max()
+        toward = torch.where(
+            in_view, free.gather(1, col[:, None])[:, 0], torch.full_like(dist, 5.0)
+        )
+        goal_open = toward > torch.minimum(dist, torch.full_like(dist, self.clear))
+
+        # mode switches: blocked while heading to the goal -> follow; closer and open -> leave
+        start = ~self.follow & (front < self.stop) & (dist > self.stop)
+        self.side = torch.where(start, torch.where(bearing >= 0, 1.0, -1.0), self.side)
+        self.hit_dist = torch.where(start, dist, self.hit_dist)
+        self.follow |= start
+        leave = self.follow & goal_open & in_view & (dist < self.hit_dist - 0.3)
+        self.follow &= ~leave
+
+        # go to goal
+        wz_goal = (1.5 * bearing).clamp(-0.8, 0.8)
+        vx_goal = self.v_max * torch.clamp(torch.cos(bearing), min=0.0) ** 2
+        vx_goal = torch.where(front < self.stop, torch.zeros_like(vx_goal), vx_goal)
+        vx_goal = vx_goal * torch.clamp(dist / 0.8, max=1.0)
+        # wall following: turn away while blocked, walk while open, drift back to the wall side
+        side_cols = (az * -self.side[:, None] > math.radians(15)).float()
+        side_free = torch.where(side_cols > 0, free, torch.full_like(free, 5.0)).amin(-1)
+        blocked = front < self.stop
+        wz_follow = torch.where(
+            blocked,
+            0.8 * self.side,
+            torch.where(side_free > self.clear, -0.4 * self.side, torch.zeros_like(dist)),
+        )
+        vx_follow = torch.where(blocked, torch.zeros_like(dist), torch.full_like(dist, 0.5))
+        # final approach on the estimate: stop and turn to the goal yaw
+        near = dist < 0.25
+        vx = torch.where(near, 0.0, torch.where(self.follow, vx_follow, vx_goal))
+        wz = torch.where(near, (1.5 * g_b[:, 2]).clamp(-0.8, 0.8),
+                         torch.where(self.follow, wz_follow, wz_goal))  # fmt: skip
+        vy = torch.where(near, (1.5 * g_b[:, 1]).clamp(-0.3, 0.3), torch.zeros_like(vx))
+        vx = torch.where(near, (1.5 * g_b[:, 0]).clamp(-0.4, 0.4), vx)
+        action = torch.stack([vx, vy, wz], -1)
+        spawn_b = torch.stack([-(c * x + s * y), -(-s * x + c * y), _wrap(-yaw)], -1)
+        vel = obs["prop_high"][:, -1, PROPRIO_SLICES["a_prev"]].clone()
+        vel[:, 2] = 0.0  # the estimate of body velocity is the commanded planar twist, vz = 0
+        return action, {"goal": g_b, "spawn": spawn_b, "vel": vel}
