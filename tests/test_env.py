@@ -335,3 +335,24 @@ def test_mujoco_backend_runs_the_same_env():
     assert {k: tuple(v.shape[1:]) for k, v in obs.items()} == env.obs_shapes
     assert float(extras["terms"]["euclidean_progress"][0]) >= 0.0
     assert float(env.d_euc_best[0]) < 5.0 - 0.1  # it walked towards the goal
+
+
+def test_failures_demote_terrain_level_and_tiles_follow():
+    env = make_env(
+        "smoke", num_envs=4, seed=1, episode_length_s=0.3, **{"curriculum.max_init_level": 1}
+    )
+    env.terrain_curriculum.row[:] = 1
+    env.reset()
+    start = env.world.tile_levels[env.tile].clone()
+    assert torch.all(start == 1.0)
+    for _ in range(3):  # one 3-step episode, standing still: no progress -> demoted
+        *_, extras = env.step(torch.zeros(4, 3))
+    assert extras["episode"]["progress"].tolist() == [0.0] * 4
+    assert env.terrain_curriculum.row.tolist() == [0, 0, 0, 0]
+    assert torch.equal(env.tile, env.terrain_curriculum.tile)
+    assert torch.equal(env.collision.env_tile, env.tile)
+    assert extras["log"]["curriculum/terrain_level"] == 0.0
+    # the new episodes started on the new tiles: spawn inside the free space of that tile
+    occ = env.world.occupancy[env.tile]
+    ij = (env.spawn_l[:, :2] / env.world.resolution).long()
+    assert not bool(occ[torch.arange(4), ij[:, 1], ij[:, 0]].any())

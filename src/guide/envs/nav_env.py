@@ -155,7 +155,9 @@ class NavEnv:
                 f"x {cfg.locomotion.dt} s (EnvConfig.locomotion)"
             )
         self.renderer = DepthRenderer(cfg.camera, self.world, dev, backend=cfg.depth_backend)
-        self.depth_noise = DepthNoise(cfg.depth_noise, n, seed=self.seed + 7, device=dev)
+        self.depth_noise = DepthNoise(
+            cfg.depth_noise, n, seed=self.seed + 7, device=dev, far=cfg.camera.far
+        )
         self._occ = self.world.occupancy
         self._explore_offsets = O.disk_offsets(cfg.explore_radius / self._map_cell, dev)
         fs = self._field_makers[0].shape
@@ -200,6 +202,8 @@ class NavEnv:
         self.foot_contacts = torch.ones((n, 4), dtype=torch.bool, device=dev)
         self.reachable = zeros(n, dtype=torch.bool)
         self._success = zeros(n, dtype=torch.bool)
+        self.reached = zeros(n, dtype=torch.bool)  # success seen this episode
+        self.arrival_steps = zeros(n, dtype=torch.long)  # step of the first success
 
     def _draw(self, low: Sequence[float], high: Sequence[float], m: int) -> torch.Tensor:
         lo = torch.tensor(low, dtype=torch.float32, device=self.device)
@@ -353,6 +357,8 @@ class NavEnv:
         self.hold_steps[ids] = 0
         self.path_length[ids] = 0.0
         self.any_collision[ids] = False
+        self.reached[ids] = False
+        self.arrival_steps[ids] = 0
         for g in REWARD_GROUPS:
             self.returns[g][ids] = 0.0
         self._prev_xy_l[ids] = spawn[:, :2]
@@ -497,7 +503,10 @@ class NavEnv:
         self._prev_xy_l = xy_l
         self.any_collision |= ctx.collided
         self.reachable = reachable
-        self._success = success
+        self._success = success & ~fell
+        first = self._success & ~self.reached
+        self.arrival_steps = torch.where(first, self.episode_steps, self.arrival_steps)
+        self.reached = self.reached | self._success
         O.mark_explored(self.explored, xy_l, self._map_cell, self._explore_offsets)
         self._last = ls
         return ctx, (terminated, truncated)
@@ -532,8 +541,9 @@ class NavEnv:
     ) -> dict[str, torch.Tensor]:
         """Episode records of the envs ``ids`` that ended; updates the curricula."""
         report = ids[self.active[ids]] if ids.numel() else ids
-        succ = self._success[report] & ~ctx.fell[report]
+        succ = self.reached[report]
         steps = self.episode_steps[report].float()
+        arrival = self.arrival_steps[report].float() * self.step_dt
         progress = 1.0 - self.d_cell_best[report] / torch.clamp(self.d_cell0[report], min=1e-6)
         episode = {
             "success": succ.float(),
@@ -541,7 +551,7 @@ class NavEnv:
             "timeout": truncated[report].float(),
             "duration_s": steps * self.step_dt,
             "arrival_time_s": torch.where(
-                succ, steps * self.step_dt, torch.full_like(steps, self.cfg.episode_length_s)
+                succ, arrival, torch.full_like(steps, self.cfg.episode_length_s)
             ),
             "collided": self.any_collision[report].float(),
             "final_distance": ctx.d_euc[report],
@@ -651,7 +661,7 @@ class NavEnv:
         "hold_steps", "d_euc0", "d_euc_best", "d_euc", "d_cell0", "d_cell_best", "d_cell",
         "explored", "active", "episode_index", "path_length", "min_distance", "any_collision",
         "_prev_xy_l", "base_pos_w", "base_rot_w", "base_yaw", "lin_vel_b", "foot_contacts",
-        "reachable", "_success",
+        "reachable", "_success", "reached", "arrival_steps",
     )  # fmt: skip
 
     def state_dict(self) -> dict[str, Any]:
@@ -703,15 +713,19 @@ class NavEnv:
         self.cell_field = torch.from_numpy(np.stack(fields)).to(self.device)
 
     def _log(self, n_invalid: int) -> dict[str, float]:
-        cur = self.terrain_curriculum
+        """Scalars for the logger: curriculum state (mean level overall and per kind, in
+        [0, 1]), the goal range, and the number of invalid actions replaced this step."""
+        levels = self.world.tile_levels[self.tile]
+        maze = self.world.tile_is_maze[self.tile]
         out = {
-            "curriculum/terrain_level": cur.mean_level()
-            if self._episodes is None
-            else float(self.world.tile_levels[self.tile].mean()),
+            "curriculum/terrain_level": float(levels.mean()),
             "curriculum/goal_distance_max": self.goal_curriculum.high,
             "curriculum/goal_success_rate": self.goal_curriculum.last_rate,
             "invalid_actions": float(n_invalid),
         }
+        for name, mask in (("maze", maze), ("cluttered", ~maze)):
+            if bool(mask.any()):
+                out[f"curriculum/terrain_level_{name}"] = float(levels[mask].mean())
         return out
 
 
