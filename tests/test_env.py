@@ -356,3 +356,17 @@ def test_failures_demote_terrain_level_and_tiles_follow():
     occ = env.world.occupancy[env.tile]
     ij = (env.spawn_l[:, :2] / env.world.resolution).long()
     assert not bool(occ[torch.arange(4), ij[:, 1], ij[:, 0]].any())
+
+
+def test_depth_backends_agree_in_the_env():
+    quiet = {
+        "depth_noise.gaussian": False,
+        "depth_noise.dropout": False,
+        "depth_noise.quantize": False,
+    }
+    ep = [EpisodeSpec("maze", 0.5, 3, (1.0, 1.0, 0.7), (5.0, 5.0, 0.0))]
+    a = make_env("smoke", num_envs=1, seed=0, episodes=ep, **quiet)
+    b = make_env("smoke", num_envs=1, seed=0, episodes=ep, depth_backend="warp", **quiet)
+    da, db = a.observations()["depth"], b.observations()["depth"]
+    assert float((da - db).abs().max()) < 1e-3
+    assert float(da.std()) > 0.05  # walls and floor in view, not a blank frame

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import numbers
 from collections.abc import Sequence
 from typing import Any
 
@@ -69,10 +70,12 @@ class NavEnv:
         device: str | torch.device = "cpu",
         episodes: Sequence[EpisodeSpec] | None = None,
     ) -> None:
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, numbers.Integral) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if not isinstance(cfg, EnvConfig):
+            raise ValueError(f"cfg must be an EnvConfig, got {type(cfg).__name__}")
         self.cfg = cfg
-        self.num_envs = num_envs
+        self.num_envs = int(num_envs)
         self.device = torch.device(device)
         self.seed = int(seed)
         self.step_dt = cfg.step_dt
@@ -245,6 +248,11 @@ class NavEnv:
     def fixed_episodes(self) -> bool:
         """True in fixed-episode mode."""
         return self._episodes is not None
+
+    @property
+    def num_fixed_episodes(self) -> int:
+        """Number of episodes given to :meth:`set_episodes` (0 outside fixed-episode mode)."""
+        return 0 if self._episodes is None else len(self._episodes)
 
     @property
     def episodes_finished(self) -> bool:
