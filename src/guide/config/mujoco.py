@@ -6,6 +6,7 @@ z up; joint order FL, FR, HL, HR x (HipX, HipY, Knee).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from guide.config.base import ConfigError
@@ -43,8 +44,9 @@ class MujocoConfig:
     """Reflected rotor inertia added to every joint [kg m^2]."""
 
     # --- trot controller (50 Hz) ------------------------------------------------------------
-    base_height: float = 0.30
-    """Commanded standing / walking height of the base frame above the floor [m]."""
+    base_height: float = 0.335
+    """Commanded height of the base frame above the floor [m]; the surrogate stands at the FK
+    height of its default pose (0.336 m), so both backends show the same joint posture."""
     gait: GaitConfig = field(
         default_factory=lambda: GaitConfig(
             freq_base=2.2, freq_per_speed=1.0, freq_per_yaw_rate=0.0, raibert_gain=0.12
@@ -80,7 +82,15 @@ class MujocoConfig:
     contact_force_threshold: float = 1.0
     """Foot contact when the foot's normal force exceeds this [N]."""
     init_noise_q: float = 0.0
-    """Uniform noise on the joint angles at reset [rad] (seeded per env)."""
+    """Uniform noise on the joint angles at reset [rad] (seeded per backend)."""
+    gyro_noise: float = 0.02
+    """White noise std of the IMU angular velocity in the frames [rad/s] (surrogate: 0.02)."""
+    gravity_noise: float = 0.01
+    """White noise std of the projected gravity in the frames [1] (surrogate: 0.01)."""
+    joint_pos_noise: float = 0.005
+    """White noise std of the encoder joint positions in the frames [rad] (surrogate: 0.005)."""
+    joint_vel_noise: float = 0.05
+    """White noise std of the encoder joint velocities in the frames [rad/s] (surrogate: 0.05)."""
 
     def __post_init__(self) -> None:
         positive = {
@@ -115,6 +125,9 @@ class MujocoConfig:
                 f"MujocoConfig.base_height must be in [0.2, 0.38] m (leg reach), got "
                 f"{self.base_height}"
             )
+        for name in ("gyro_noise", "gravity_noise", "joint_pos_noise", "joint_vel_noise"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"MujocoConfig.{name} must be >= 0, got {getattr(self, name)}")
         if len(self.cmd_max) != 3 or min(self.cmd_max) <= 0:
             raise ConfigError(f"MujocoConfig.cmd_max must be 3 positive floats, got {self.cmd_max}")
 
@@ -122,3 +135,9 @@ class MujocoConfig:
     def physics_dt(self) -> float:
         """MuJoCo timestep [s]."""
         return self.control_dt / self.physics_substeps
+
+    def noiseless(self) -> MujocoConfig:
+        """The same backend without sensor noise in the frames (convention / calibration checks)."""
+        return dataclasses.replace(
+            self, gyro_noise=0.0, gravity_noise=0.0, joint_pos_noise=0.0, joint_vel_noise=0.0
+        )

@@ -340,6 +340,7 @@ class MujocoLocomotion:
             self._touch = sens[:, -1, _SENS_TOUCH]
             self.q_target = q_set[:, -1].contiguous()
         frames[:, :, 0] = t0.numpy()[:, None] + self.dt * np.arange(1, self.substeps + 1)
+        self._add_sensor_noise(frames)
         self.cmd_prev = cmd_c.clone()
         s = self._state()
         yaw = np.arctan2(s["rot"][:, 1, 0], s["rot"][:, 0, 0])
@@ -356,6 +357,17 @@ class MujocoLocomotion:
             collided=self._t(collided, torch.bool),
             fell=self._t(fell, torch.bool),
         )
+
+    def _add_sensor_noise(self, frames: np.ndarray) -> None:
+        """Add white encoder / IMU noise (``cfg.*_noise``) to ``frames (N, S, 46)`` in place."""
+        cfg = self.cfg
+        sigma = np.zeros(PROPRIO_DIM_MJ)
+        sigma[4:7], sigma[7:10] = cfg.gyro_noise, cfg.gravity_noise
+        sigma[10:22], sigma[22:34] = cfg.joint_pos_noise, cfg.joint_vel_noise
+        if not sigma.any():
+            return
+        z = torch.randn(frames.shape, generator=self._gen, dtype=torch.float64).numpy()
+        frames += sigma * z
 
     @property
     def base_pos_w(self) -> torch.Tensor:

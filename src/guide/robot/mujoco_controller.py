@@ -34,7 +34,7 @@ import torch
 
 from guide.config.mujoco import MujocoConfig
 from guide.robot import kinematics, lite3
-from guide.robot.gait import TROT_OFFSETS
+from guide.robot.gait import TROT_OFFSETS, TrotGait
 
 
 def gravity_to_roll_pitch(gravity_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -67,6 +67,7 @@ class TrotController:
         nominal[:, 2] = -(cfg.base_height - lite3.FOOT_RADIUS)
         self.nominal = nominal  # (4, 3) body-frame footholds at the commanded height
         self.offsets = torch.tensor(TROT_OFFSETS, **f32)
+        self.gait = TrotGait(cfg.gait, self.device, torch.float32)
         self.phase = torch.zeros(num_envs, **f32)
         self.foot = nominal.expand(num_envs, 4, 3).clone()
         self.liftoff = self.foot.clone()
@@ -122,12 +123,7 @@ class TrotController:
         self.w_int = (self.w_int + cfg.velocity_ki * t_update * w_err).clamp(-lim, lim)
         v_sweep = v_cmd + cfg.velocity_gain * v_err + self.v_int
         w_sweep = w_cmd + cfg.yaw_rate_gain * w_err + self.w_int
-        freq = (
-            g.freq_base
-            + g.freq_per_speed * cmd[:, :2].norm(dim=-1)
-            + g.freq_per_yaw_rate * cmd[:, 2].abs()
-        )
-        freq = freq.clamp(max=g.freq_max)  # (N,)
+        freq = self.gait.frequency(cmd)  # (N,) the surrogate's frequency law
         t_stance = (g.duty / freq)[:, None, None]
         nom_xy = self.nominal[None, :, :2]
         w_cross_nom = torch.cat((-nom_xy[..., 1:2], nom_xy[..., 0:1]), dim=-1) * w_cmd
@@ -146,7 +142,7 @@ class TrotController:
         nom = self.nominal
         dz = -(cfg.attitude_kp * pitch + cfg.attitude_kd * ang_vel_b[:, 1])[:, None] * nom[:, 0]
         dz = dz + (cfg.attitude_kp * roll + cfg.attitude_kd * ang_vel_b[:, 0])[:, None] * nom[:, 1]
-        out_q, out_c = [], []
+        out_feet, out_c = [], []
         for _ in range(k):
             ramp = self.dt / g.activity_ramp
             self.activity = (self.activity + torch.where(moving, ramp, -ramp)).clamp(0.0, 1.0)
@@ -173,14 +169,14 @@ class TrotController:
             )
             z = nom[:, 2] + torch.where(swing, height, dz)
             self.foot = torch.cat((xy, z[..., None]), dim=-1)
-            contact = ~swing | (g.swing_height * self.activity[:, None] < 0.005)
-            q = kinematics.leg_ik(self.foot)  # (N, 12), clipped to the joint limits
-            if cfg.load_feedforward > 0:
-                on = contact.float()
-                load = cfg.load_feedforward * self.weight / on.sum(-1, keepdim=True).clamp_min(1.0)
-                jac = kinematics.foot_jacobian_b(q)  # (N, 4, 3, 3)
-                tau = -(load * on)[..., None] * jac[..., 2, :]
-                q = q + tau.reshape(-1, 12) / cfg.kp
-            out_q.append(q)
-            out_c.append(contact)
-        return torch.stack(out_q, dim=1), torch.stack(out_c, dim=1)
+            out_feet.append(self.foot)
+            out_c.append(~swing | (g.swing_height * self.activity[:, None] < 0.005))
+        feet, contact = torch.stack(out_feet, dim=1), torch.stack(out_c, dim=1)  # (N, K, 4, .)
+        q = kinematics.leg_ik(feet)  # (N, K, 12), clipped to the joint limits
+        if cfg.load_feedforward > 0:
+            on = contact.float()
+            load = cfg.load_feedforward * self.weight / on.sum(-1, keepdim=True).clamp_min(1.0)
+            jac = kinematics.foot_jacobian_b(q)  # (N, K, 4, 3, 3)
+            tau = -(load * on)[..., None] * jac[..., 2, :]
+            q = q + tau.flatten(-2) / cfg.kp
+        return q, contact
