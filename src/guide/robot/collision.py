@@ -141,5 +141,10 @@ class CollisionMap:
         Returns:
             ``(N, ...)`` bool, True where occupied or outside the tile.
         """
-        flat, inside = self._cells(xy_w, self._tiles(xy_w, env_ids))
+        return self.occupied_in_tiles(xy_w, self._tiles(xy_w, env_ids))
+
+    def occupied_in_tiles(self, xy_w: torch.Tensor, tiles: torch.Tensor) -> torch.Tensor:
+        """:meth:`occupied` with the tile of each row given directly: ``xy_w (M, ..., 2)``,
+        ``tiles (M,)`` long (no validation; the hot loop of the backends)."""
+        flat, inside = self._cells(xy_w, tiles)
         return self._flat[flat] | ~inside

@@ -218,7 +218,12 @@ class TrotGait:
         """Joint angles that put the feet at ``foot_w (..., 4, 3)`` from the base pose
         ``base_pos_w (..., 3)``, ``base_rot_w (..., 3, 3)`` (body -> world); ``(..., 12)`` [rad]."""
         rel = foot_w - base_pos_w[..., None, :]
-        foot_b = (base_rot_w[..., None, :, :] * rel[..., :, None]).sum(-2)  # R^T (p - base)
+        r = base_rot_w[..., None, :, :]  # (..., 1, 3, 3)
+        foot_b = (  # R^T (p - base), written out: no tiny batched matmuls
+            r[..., 0, :] * rel[..., 0:1]
+            + r[..., 1, :] * rel[..., 1:2]
+            + r[..., 2, :] * rel[..., 2:3]
+        )
         return kinematics.leg_ik(foot_b)
 
     def step(

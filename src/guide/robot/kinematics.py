@@ -126,21 +126,22 @@ def leg_ik(foot_b: torch.Tensor, clamp: bool = True) -> torch.Tensor:
     d2 = _D * _D
     zp = -torch.sqrt(torch.clamp(r2 - d2, min=0.0) if clamp else r2 - d2)
     yp = side * _D
-    # (py, pz) = Rx(alpha) (yp, zp)
-    alpha = torch.atan2(pz, py) - torch.atan2(zp, yp)
-    alpha = torch.atan2(torch.sin(alpha), torch.cos(alpha))
+    # (py, pz) = Rx(alpha) (yp, zp): alpha is the signed angle from (yp, zp) to (py, pz)
+    alpha = torch.atan2(yp * pz - zp * py, yp * py + zp * pz)
     ell2 = px * px + zp * zp
     if clamp:
         lo, hi = (_L2 - _L1) ** 2 * (1 + 1e-9), (_L1 + _L2) ** 2 * (1 - 1e-9)
-        scale = torch.sqrt(torch.clamp(ell2, lo, hi) / torch.clamp(ell2, min=1e-12))
-        px, zp, ell2 = px * scale, zp * scale, torch.clamp(ell2, lo, hi)
+        ell2_c = torch.clamp(ell2, lo, hi)
+        scale = torch.sqrt(ell2_c / torch.clamp(ell2, min=1e-12))
+        px, zp, ell2 = px * scale, zp * scale, ell2_c
     cos_k = (ell2 - _L1 * _L1 - _L2 * _L2) / (2 * _L1 * _L2)
     if clamp:
         cos_k = torch.clamp(cos_k, -1.0, 1.0)
     phi2 = -torch.acos(cos_k)
-    k1 = _L1 + _L2 * torch.cos(phi2)
-    k2 = _L2 * torch.sin(phi2)
-    phi1 = torch.atan2(-px, -zp) - torch.atan2(k2, k1)
+    k1 = _L1 + _L2 * cos_k  # L1 + L2 cos(phi2)
+    k2 = -_L2 * torch.sqrt(torch.clamp(1 - cos_k * cos_k, min=0.0))  # L2 sin(phi2), phi2 <= 0
+    # phi1 = atan2(-px, -zp) - atan2(k2, k1), as one atan2
+    phi1 = torch.atan2(-px * k1 + zp * k2, -zp * k1 - px * k2)
     q = torch.stack([-alpha, -phi1, -phi2], dim=-1).reshape(*foot_b.shape[:-2], lite3.NUM_JOINTS)
     if clamp:
         lower, upper = joint_limits(foot_b)

@@ -44,7 +44,7 @@ from guide.config.robot import LocomotionConfig
 from guide.robot import kinematics, lite3
 from guide.robot.backend import PROPRIO_DIM, PROPRIO_SLICES, LocomotionStep
 from guide.robot.collision import CollisionMap
-from guide.robot.gait import TrotGait
+from guide.robot.gait import GaitPlan, TrotGait
 
 log = logging.getLogger(__name__)
 
@@ -70,20 +70,10 @@ _U_TAU, _U_LIN, _U_YAW, _U_GAIN, _U_BIAS, _U_GYRO, _U_PHASE, _U_OFF, _U_STRIDE =
     14,
 )
 _NUM_UNIFORMS = 15
-# collision candidates: which of (dx, dy, dyaw) each candidate keeps; index 1 / 2 are the slide
-# along the larger / smaller axis of the move
-_KEEP = torch.tensor(
-    [
-        [1, 1, 1],
-        [1, 0, 1],  # placeholder order, resolved per env (larger axis first)
-        [0, 1, 1],
-        [1, 1, 0],
-        [1, 0, 0],
-        [0, 1, 0],
-        [0, 0, 0],
-    ],
-    dtype=torch.bool,
-)
+# collision candidates, in order of preference: which of the block's (dx, dy, dyaw) each keeps.
+# "slide 1" keeps the larger of |dx|, |dy| (resolved per env), "slide 2" the other one.
+_CAND_TRANS = ("full", "slide1", "slide2", "full", "slide1", "slide2", "none", "none")
+_CAND_ROT = (True, True, True, False, False, False, True, False)
 
 
 def _mix32(x: torch.Tensor) -> torch.Tensor:
@@ -164,7 +154,6 @@ class SurrogateLocomotion:
         self._steps_k = torch.arange(1, k + 1, **f32)
         self._footprint_b = self._footprint(dev)
         self._footprint_radius = float(torch.linalg.vector_norm(self._footprint_b, dim=-1).max())
-        self._keep = _KEEP.to(dev)
         self._default_q = kinematics.default_joint_pos(dev)
         self._stand_h = self.gait.stand_height
         # --- state
@@ -184,6 +173,8 @@ class SurrogateLocomotion:
         self.episode = torch.full((n,), -1, dtype=torch.int64, device=dev)
         self.last_frame = torch.zeros(n, PROPRIO_DIM, **f32)
         self.contacts = torch.ones(n, 4, dtype=torch.bool, device=dev)
+        self.last_plan: GaitPlan | None = None
+        """The gait plan of the last step (per-sub-step feet and contacts), for plots."""
         # --- per-episode randomization
         self.lag_a = torch.ones(n, 1, **f32)
         self.acc_lim = torch.ones(n, 3, **f32)
@@ -299,26 +290,25 @@ class SurrogateLocomotion:
         rows = (self.noise_off[:, None] + self.noise_stride[:, None] * t) % _NOISE_ROWS
         return torch.index_select(self._noise, 0, rows.reshape(-1)).view(*rows.shape, -1)
 
-    def _twist_free(
-        self, target: torch.Tensor, ou_traj: torch.Tensor, moving: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Closed form of the acceleration-limited first-order lag over the window.
+    def _lag(
+        self, v0: torch.Tensor, target: torch.Tensor, a: torch.Tensor, step: torch.Tensor, k: int
+    ) -> torch.Tensor:
+        """Closed form of the acceleration-limited first-order lag
+        ``v_j = v_{j-1} + clip((1 - a) (target - v_{j-1}), -step, step)`` for ``j = 1..k``.
 
-        Returns ``(v_lag (N, K, 3), actual twist (N, K, 3))``, heading frame.
+        Args: ``v0, target, step (M, 3)``, ``a (M, 1)``. Returns ``(M, k, 3)``. While
+        ``(1 - a) |e| > step`` the error shrinks linearly by ``step``, then geometrically by ``a``.
         """
-        e0 = target - self.v_lag  # (N, 3)
-        step = self.acc_lim * self.dt  # (N, 3) largest change per sub-step
-        a = self.lag_a  # (N, 1)
+        e0 = target - v0
         thresh = step / (1 - a)  # |error| above which the limit is active
         mag, sgn = e0.abs(), torch.sign(e0)
-        n_lim = torch.ceil(torch.clamp((mag - thresh) / step, min=0.0))  # limited sub-steps
-        k = self._steps_k[None, :, None]  # (1, K, 1)
-        limited = mag[:, None] - k * step[:, None]
-        e_knee = (mag - n_lim * step)[:, None]
-        decayed = e_knee * a[:, None] ** torch.clamp(k - n_lim[:, None], min=0.0)
-        err = sgn[:, None] * torch.where(k <= n_lim[:, None], limited, decayed)
-        v = target[:, None] - err
-        return v, v + ou_traj * moving[:, None, None]
+        n_lim = torch.ceil(torch.clamp((mag - thresh) / step, min=0.0))[:, None]
+        j = self._steps_k[None, :k, None]  # (1, k, 1)
+        limited = mag[:, None] - j * step[:, None]
+        knee = mag[:, None] - n_lim * step[:, None]
+        decayed = knee * a[:, None] ** torch.clamp(j - n_lim, min=0.0)
+        err = sgn[:, None] * torch.where(j <= n_lim, limited, decayed)
+        return target[:, None] - err
 
     def _stance_torques(
         self,
@@ -338,10 +328,12 @@ class SurrogateLocomotion:
         force_w = lite3.TOTAL_MASS * acc_w
         force_w[..., 2] += lite3.TOTAL_MASS * lite3.GRAVITY
         n_c = contacts.sum(-1, keepdim=True).clamp(min=1).to(q.dtype)
-        force_b = (rot * force_w[..., :, None]).sum(-2)  # R^T F
-        per_foot = force_b[..., None, :] * (contacts.to(q.dtype) / n_c)[..., None]  # (..., 4, 3)
+        force_b = _rt_apply(rot, force_w)  # R^T F, (..., 3)
+        share = contacts.to(q.dtype) / n_c  # (..., 4)
         jac = kinematics.foot_jacobian_b(q)  # (..., 4, 3, 3)
-        tau = -(jac * per_foot[..., None]).sum(-2)  # -J^T f per leg
+        # tau_j = -sum_i J_ij f_i with f = share * force_b per stance foot
+        f = force_b[..., None, :, None]  # (..., 1, 3, 1)
+        tau = -(jac * f).sum(-2) * share[..., None]  # (..., 4, 3)
         return tau.reshape(*q.shape)
 
     def _collide(
@@ -351,86 +343,98 @@ class SurrogateLocomotion:
         ou_traj: torch.Tensor,
         moving: torch.Tensor,
     ) -> tuple[torch.Tensor, ...]:
-        """Re-simulate envs ``ids (M,)`` sub-step by sub-step with blocking and sliding.
+        """Re-simulate envs ``ids (M,)`` block by block (one block = one 50 Hz control period)
+        with blocking and sliding.
+
+        Each block's motion is proposed by the free model; if the footprint at the block's end
+        pose is in an obstacle, the first free candidate among {full move, slide along the larger
+        axis, slide along the other axis} x {with, without the rotation}, else standing still,
+        is taken. The dropped world components are removed from the actual twist of the block
+        and from the controller's velocity state at its end; their speed is the impact speed.
 
         Returns ``(v_lag (M,K,3), twist (M,K,3), xy (M,K,2), yaw (M,K), collided (M,),
         fell (M,))``.
         """
         c = self.cfg
-        dt, kk = self.dt, self.substeps
-        v = self.v_lag[ids].clone()
-        xy = self.xy[ids].clone()
-        yaw = self.yaw[ids].clone()
+        dt, kk, dec = self.dt, self.substeps, c.control_decimation
+        dev = self.device
+        v = self.v_lag[ids]
+        xy = self.xy[ids]
+        yaw = self.yaw[ids]
         a = self.lag_a[ids]
         step = self.acc_lim[ids] * dt
         tgt = target[ids]
         ou = ou_traj[ids] * moving[ids, None, None]
+        tiles = self.collision.env_tile[ids]
         m = ids.shape[0]
-        rows = torch.arange(m, device=self.device)
+        rows = torch.arange(m, device=dev)
         pts = self._footprint_b  # (P, 2)
-        keep = self._keep.to(torch.float32)
+        trans_x = torch.tensor([1.0, 1.0, 0.0, 0.0], device=dev)  # full, x-only, y-only, none
+        trans_y = torch.tensor([1.0, 0.0, 1.0, 0.0], device=dev)
+        t_idx = {"full": 0, "slide1": 1, "slide2": 2, "none": 3}
+        cand_t = torch.tensor([t_idx[t] for t in _CAND_TRANS], device=dev)
+        cand_r = torch.tensor([0 if r else 1 for r in _CAND_ROT], device=dev)
+        rot_keep = torch.tensor(_CAND_ROT, device=dev, dtype=torch.float32)
         out_v, out_tw, out_xy, out_yaw = [], [], [], []
-        collided = torch.zeros(m, dtype=torch.bool, device=self.device)
-        fell = torch.zeros(m, dtype=torch.bool, device=self.device)
-        for k in range(kk):
-            v = v + torch.clamp((tgt - v) * (1 - a), -step, step)
-            tw = v + ou[:, k]
-            cy, sy = torch.cos(yaw), torch.sin(yaw)
-            vel_w = torch.stack([cy * tw[:, 0] - sy * tw[:, 1], sy * tw[:, 0] + cy * tw[:, 1]], -1)
-            move = torch.cat([vel_w * dt, tw[:, 2:3] * dt], -1)  # (M, 3) dx, dy, dyaw
-            x_first = move[:, 0].abs() >= move[:, 1].abs()
-            kp = keep.expand(m, 7, 3).clone()
-            kp[:, 1] = torch.where(x_first[:, None], keep[1], keep[2])
-            kp[:, 2] = torch.where(x_first[:, None], keep[2], keep[1])
-            kp[:, 4] = torch.where(x_first[:, None], keep[4], keep[5])
-            kp[:, 5] = torch.where(x_first[:, None], keep[5], keep[4])
-            cand = move[:, None] * kp  # (M, 7, 3)
-            c_yaw = yaw[:, None] + cand[..., 2]
-            c_xy = xy[:, None] + cand[..., :2]
-            cc, sc = torch.cos(c_yaw)[..., None], torch.sin(c_yaw)[..., None]
-            px = c_xy[..., None, 0] + cc * pts[:, 0] - sc * pts[:, 1]
-            py = c_xy[..., None, 1] + sc * pts[:, 0] + cc * pts[:, 1]
-            hit = self.collision.occupied(torch.stack([px, py], -1), ids).any(-1)  # (M, 7)
-            free = ~hit
-            free[:, 6] = True
+        collided = torch.zeros(m, dtype=torch.bool, device=dev)
+        fell = torch.zeros(m, dtype=torch.bool, device=dev)
+        for b in range(kk // dec):
+            sl = slice(b * dec, (b + 1) * dec)
+            v_blk = self._lag(v, tgt, a, step, dec)  # (M, D, 3)
+            tw = v_blk + ou[:, sl]
+            yaw_blk = yaw[:, None] + torch.cumsum(tw[..., 2] * dt, dim=1)
+            yaw_prev = torch.cat([yaw[:, None], yaw_blk[:, :-1]], dim=1)
+            vel_w = _vel_w_of(tw, yaw_prev) * dt  # (M, D, 2) displacement per sub-step
+            dxy, dyaw = vel_w.sum(1), yaw_blk[:, -1] - yaw  # (M, 2), (M,)
+            x_first = dxy[:, 0].abs() >= dxy[:, 1].abs()
+            kx = torch.where(x_first[:, None], trans_x, trans_x[[0, 2, 1, 3]])  # (M, 4)
+            ky = torch.where(x_first[:, None], trans_y, trans_y[[0, 2, 1, 3]])
+            # footprint at the end pose of the 4 translations x 2 rotations
+            yaws = torch.stack([yaw + dyaw, yaw], -1)  # (M, 2)
+            cy, sy = torch.cos(yaws)[..., None], torch.sin(yaws)[..., None]
+            rot_pts = torch.stack(
+                [cy * pts[:, 0] - sy * pts[:, 1], sy * pts[:, 0] + cy * pts[:, 1]], -1
+            )
+            ends = xy[:, None] + torch.stack([kx * dxy[:, :1], ky * dxy[:, 1:]], -1)  # (M, 4, 2)
+            world = ends[:, None, :, None] + rot_pts[:, :, None]  # (M, 2, 4, P, 2)
+            hit = self.collision.occupied_in_tiles(world, tiles).any(-1)  # (M, 2, 4)
+            free = ~hit[:, cand_r, cand_t]  # (M, 8) in order of preference
+            free[:, -1] = True  # standing still is always possible
             choice = torch.argmax(free.to(torch.int8), dim=1)
-            kept = kp[rows, choice]  # (M, 3)
-            blocked = (1 - kept) * (move != 0)
-            collided |= (choice != 0) | hit[:, 6]
-            impact = torch.linalg.vector_norm(vel_w * blocked[:, :2], dim=-1)
-            fell |= impact > c.fall_impact_speed
-            # remove the blocked world components from the actual twist and the controller state
-            vel_w = vel_w * kept[:, :2]
-            v_w = torch.stack([cy * v[:, 0] - sy * v[:, 1], sy * v[:, 0] + cy * v[:, 1]], -1)
-            v_w = v_w * kept[:, :2]
-            v = torch.stack(
+            keep = torch.stack(
                 [
-                    cy * v_w[:, 0] + sy * v_w[:, 1],
-                    -sy * v_w[:, 0] + cy * v_w[:, 1],
-                    v[:, 2] * kept[:, 2],
+                    kx[rows, cand_t[choice]],
+                    ky[rows, cand_t[choice]],
+                    rot_keep[choice],
                 ],
                 -1,
-            )
-            tw = torch.stack(
-                [
-                    cy * vel_w[:, 0] + sy * vel_w[:, 1],
-                    -sy * vel_w[:, 0] + cy * vel_w[:, 1],
-                    tw[:, 2] * kept[:, 2],
-                ],
-                -1,
-            )
-            chosen = cand[rows, choice]
-            xy = xy + chosen[:, :2]
-            yaw = yaw + chosen[:, 2]
-            out_v.append(v)
+            )  # (M, 3) 1 = kept, 0 = blocked
+            moved = torch.cat([dxy, dyaw[:, None]], -1) != 0
+            blocked = (1 - keep) * moved
+            collided |= (choice != 0) | hit[:, 1, 3]
+            vel_end = vel_w[:, -1] / dt  # world planar velocity at the block's end
+            fell |= torch.linalg.vector_norm(vel_end * blocked[:, :2], dim=-1) > c.fall_impact_speed
+            # the executed block: blocked world components removed
+            vel_w = vel_w * keep[:, None, :2]
+            yaw_blk = yaw[:, None] + torch.cumsum(tw[..., 2] * keep[:, None, 2] * dt, dim=1)
+            xy_blk = xy[:, None] + torch.cumsum(vel_w, dim=1)
+            tw_h = _heading_of(vel_w / dt, yaw_prev)
+            tw = torch.cat([tw_h, (tw[..., 2] * keep[:, None, 2])[..., None]], -1)
+            # controller state at the block's end loses the blocked components too
+            v_end = v_blk[:, -1]
+            v_w = _vel_w_of(v_end, yaw_blk[:, -1]) * keep[:, :2]
+            v = torch.cat([_heading_of(v_w, yaw_blk[:, -1]), v_end[:, 2:] * keep[:, 2:]], -1)
+            v_blk = torch.cat([v_blk[:, :-1], v[:, None]], dim=1)
+            xy, yaw = xy_blk[:, -1], yaw_blk[:, -1]
+            out_v.append(v_blk)
             out_tw.append(tw)
-            out_xy.append(xy)
-            out_yaw.append(yaw)
+            out_xy.append(xy_blk)
+            out_yaw.append(yaw_blk)
         return (
-            torch.stack(out_v, 1),
-            torch.stack(out_tw, 1),
-            torch.stack(out_xy, 1),
-            torch.stack(out_yaw, 1),
+            torch.cat(out_v, 1),
+            torch.cat(out_tw, 1),
+            torch.cat(out_xy, 1),
+            torch.cat(out_yaw, 1),
             collided,
             fell,
         )
@@ -464,7 +468,8 @@ class SurrogateLocomotion:
         target = self.gain * cmd + self.bias * moving[:, None]
         drive = noise[..., _CH_TWIST] * self._ou_sigma
         ou_traj = self._ou_pow[None, :, None] * self.ou[:, None] + torch.matmul(self._ou_mat, drive)
-        v_lag, twist = self._twist_free(target, ou_traj, moving)
+        v_lag = self._lag(self.v_lag, target, self.lag_a, self.acc_lim * dt, kk)
+        twist = v_lag + ou_traj * moving[:, None, None]
         # 2. pose -------------------------------------------------------------------------------
         yaw = self.yaw[:, None] + torch.cumsum(twist[..., 2] * dt, dim=1)
         yaw_prev = torch.cat([self.yaw[:, None], yaw[:, :-1]], dim=1)
@@ -481,10 +486,11 @@ class SurrogateLocomotion:
             margin = self._footprint_radius + travel + 2 * self.collision.resolution
             risky = torch.nonzero(self.collision.clearance(self.xy[:, None])[:, 0] < margin)[:, 0]
             if risky.numel():
-                pts = self._footprint_b
-                ry = yaw[risky]
+                ends = slice(c.control_decimation - 1, kk, c.control_decimation)
+                ry = yaw[risky, ends]  # (R, B) pose at every block end
                 cr, sr = torch.cos(ry)[..., None], torch.sin(ry)[..., None]
-                pxy = xy[risky]
+                pts = self._footprint_b
+                pxy = xy[risky, ends]
                 px = pxy[..., None, 0] + cr * pts[:, 0] - sr * pts[:, 1]
                 py = pxy[..., None, 1] + sr * pts[:, 0] + cr * pts[:, 1]
                 hit = self.collision.occupied(torch.stack([px, py], -1), risky).flatten(1).any(1)
@@ -527,18 +533,25 @@ class SurrogateLocomotion:
         dq = (q - q_prev) / dt
         dq_prev = torch.cat([self.dq[:, None], dq[:, :-1]], dim=1)
         ddq = (dq - dq_prev) / dt
-        acc_w = torch.zeros(n, kk, 3, device=dev)
-        ca, sa = torch.cos(yaw), torch.sin(yaw)
-        acc_w[..., 0] = ca * acc[..., 0] - sa * acc[..., 1]
-        acc_w[..., 1] = sa * acc[..., 0] + ca * acc[..., 1]
-        tau = self._stance_torques(q, rot, acc_w, plan.contacts)
-        tau = tau + c.leg_inertia * ddq + c.joint_damping * dq
-        tau = torch.clamp(tau, -c.torque_limit, c.torque_limit)
-        # 50 Hz joint targets from the state just before each tick (sub-steps -1, 3, 7, ...)
+        # torques only where they are used: the sub-steps before each 50 Hz tick (3, 7, ...),
+        # whose last one (K - 1) is also the step's output
         dec = c.control_decimation
-        q_ext = torch.cat([self.q[:, None], q], dim=1)[:, 0:kk:dec]
-        dq_ext = torch.cat([self.dq[:, None], dq], dim=1)[:, 0:kk:dec]
-        tau_ext = torch.cat([self.tau[:, None], tau], dim=1)[:, 0:kk:dec]
+        ticks = slice(dec - 1, kk, dec)
+        acc_t = acc[:, ticks]
+        yaw_t = yaw[:, ticks]
+        ca, sa = torch.cos(yaw_t), torch.sin(yaw_t)
+        acc_w = torch.stack(
+            [ca * acc_t[..., 0] - sa * acc_t[..., 1], sa * acc_t[..., 0] + ca * acc_t[..., 1],
+             torch.zeros_like(ca)], -1,
+        )  # fmt: skip
+        dq_t, ddq_t = dq[:, ticks], ddq[:, ticks]
+        tau = self._stance_torques(q[:, ticks], rot[:, ticks], acc_w, plan.contacts[:, ticks])
+        tau = tau + c.leg_inertia * ddq_t + c.joint_damping * dq_t
+        tau = torch.clamp(tau, -c.torque_limit, c.torque_limit)  # (N, K / dec, 12)
+        # 50 Hz joint targets from the state just before each tick (sub-steps -1, 3, 7, ...)
+        q_ext = torch.cat([self.q[:, None], q[:, ticks][:, :-1]], dim=1)
+        dq_ext = torch.cat([self.dq[:, None], dq_t[:, :-1]], dim=1)
+        tau_ext = torch.cat([self.tau[:, None], tau[:, :-1]], dim=1)
         lower, upper = kinematics.joint_limits(q)
         q_tgt = q_ext + dq_ext * (dec * dt) + tau_ext / c.kp
         q_tgt = torch.maximum(torch.minimum(q_tgt, upper), lower)
@@ -559,7 +572,7 @@ class SurrogateLocomotion:
         rot_last = rot[:, -1]
         vz = (height[:, -1] - (height[:, -2] if kk > 1 else self.height)) / dt
         vw_last = torch.cat([_vel_w_of(twist[:, -1], yaw[:, -1]), vz[:, None]], dim=-1)
-        lin_vel_b = torch.einsum("nji,nj->ni", rot_last, vw_last)
+        lin_vel_b = _rt_apply(rot_last, vw_last)
         # commit state --------------------------------------------------------------------------
         yaw_last = torch.atan2(torch.sin(yaw[:, -1]), torch.cos(yaw[:, -1]))
         self.xy = xy[:, -1].contiguous()
@@ -577,6 +590,7 @@ class SurrogateLocomotion:
         self.contacts = plan.contacts[:, -1].contiguous()
         self.step_count += 1
         self.last_frame = frames[:, -1].clone()
+        self.last_plan = plan
         return LocomotionStep(
             frames=frames,
             base_pos_w=base_pos[:, -1].contiguous(),
@@ -586,7 +600,7 @@ class SurrogateLocomotion:
             ang_vel_b=omega_b[:, -1].contiguous(),
             contacts=self.contacts,
             torques=self.tau,
-            joint_acc=ddq[:, -1].contiguous(),
+            joint_acc=ddq[:, -1].contiguous(),  # = ddq_t[:, -1]
             collided=collided,
             fell=fell,
         )
@@ -597,6 +611,21 @@ def _vel_w_of(twist: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
     c, s = torch.cos(yaw), torch.sin(yaw)
     return torch.stack(
         [c * twist[..., 0] - s * twist[..., 1], s * twist[..., 0] + c * twist[..., 1]], -1
+    )
+
+
+def _rt_apply(rot: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``R^T v`` for ``rot (..., 3, 3)``, ``v (..., 3)`` (explicit: no tiny batched matmuls)."""
+    return (
+        rot[..., 0, :] * v[..., 0:1] + rot[..., 1, :] * v[..., 1:2] + rot[..., 2, :] * v[..., 2:3]
+    )
+
+
+def _heading_of(vel_w: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Heading-frame planar velocity ``(..., 2)`` of world ``vel_w (..., 2)`` at ``yaw (...)``."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    return torch.stack(
+        [c * vel_w[..., 0] + s * vel_w[..., 1], -s * vel_w[..., 0] + c * vel_w[..., 1]], -1
     )
 
 
