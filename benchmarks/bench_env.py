@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from collections import defaultdict
 
@@ -30,9 +31,12 @@ def _timed(fn, bucket, key):
     return wrapper
 
 
-def bench(preset: str, n: int, steps: int, warmup: int, device: str, seed: int) -> dict:
+def bench(
+    preset: str, n: int, steps: int, warmup: int, device: str, seed: int, episode_s: float
+) -> dict:
     t0 = time.perf_counter()
-    env = make_env(preset, num_envs=n, seed=seed, device=device)
+    extra = {"episode_length_s": episode_s} if episode_s > 0 else {}
+    env = make_env(preset, num_envs=n, seed=seed, device=device, **extra)
     build_s = time.perf_counter() - t0
     times: dict[str, float] = defaultdict(float)
     env.locomotion.step = _timed(env.locomotion.step, times, "locomotion")
@@ -77,14 +81,25 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0, help="torch.set_num_threads (0 = default)")
+    p.add_argument(
+        "--episode-length",
+        type=float,
+        default=0.0,
+        help="override episode_length_s [s] (short episodes measure the reset cost); 0 = preset",
+    )
     p.add_argument("--json", default="")
     args = p.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     rows = [
-        bench(args.preset, n, args.steps, args.warmup, args.device, args.seed) for n in args.sizes
+        bench(args.preset, n, args.steps, args.warmup, args.device, args.seed, args.episode_length)
+        for n in args.sizes
     ]
-    print(f"preset={args.preset} device={args.device} torch_threads={torch.get_num_threads()}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"preset={args.preset} device={args.device} torch_threads={torch.get_num_threads()} "
+        f"load_avg_1min={load:.1f} (other processes share the CPU when this is > cores)"
+    )
     head = (
         "N",
         "steps/s",
@@ -109,6 +124,7 @@ def main() -> None:
             "env_breakdown_ms": {str(r["num_envs"]): r for r in rows},
             "device": args.device,
             "preset": args.preset,
+            "load_avg_1min": load,
         }
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)

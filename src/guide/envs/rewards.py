@@ -214,7 +214,7 @@ def compute_rewards(
     groups = {g: zeros.clone() for g in REWARD_GROUPS}
     terms: dict[str, torch.Tensor] = {}
     for name, term in table.items():
-        value = term.fn(ctx, cfg) * term.weight if term.weight != 0.0 else zeros
+        value = term.fn(ctx, cfg) * term.weight if term.weight != 0.0 else zeros.clone()
         terms[name] = value
         groups[term.group] = groups[term.group] + value
     return groups, terms
