@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from guide.config.sensors import CameraConfig
-from guide.sensors.renderer import DepthRenderer, build_tile_grids
+from guide.sensors.renderer import DepthRenderer
 from guide.sensors.testing import clutter_boxes, maze_boxes, random_poses, tiled_scene
 
 CFG = CameraConfig()
@@ -79,15 +79,48 @@ def test_extrusion_matches_warp_on_terrain_world():
     assert one.num_tiles == 1
 
 
-def test_tile_grid_lists_every_overlapped_cell():
-    scene = tiled_scene([maze_boxes(4, 0), clutter_boxes(10, 1)], cols=2)
-    g = build_tile_grids(scene, 0.5)
-    for b, t in enumerate(scene.box_tile):
-        x0, y0, x1, y1 = scene.boxes_w[b, :4]
-        ox, oy = g["origin"][t]
-        nx = g["nx"][t]
-        for cx in range(int((x0 - ox) // 0.5), int((x1 - ox) // 0.5) + 1):
-            for cy in range(int((y0 - oy) // 0.5), int((y1 - oy) // 0.5) + 1):
-                c = g["cell0"][t] + cy * nx + cx
-                assert b in g["cell_boxes"][g["cell_start"][c] : g["cell_start"][c + 1]]
-    assert g["cell_start"][-1] == len(g["cell_boxes"])
+def test_candidate_lists_hold_every_box_a_ray_hits():
+    """Pass 1 of the extrusion backend only drops boxes no ray can reach, and sorts by distance.
+
+    The reference's hit faces name the boxes hit (BoxScene meshes: 2 floor triangles per tile,
+    then 10 per box)."""
+    import warp as wp
+
+    from guide.sensors.camera import camera_pose_w
+
+    scene = tiled_scene([maze_boxes(8, 3), clutter_boxes(30, 4)], cols=2)
+    pos, rot, tiles = (torch.as_tensor(a) for a in random_poses(64, 2, seed=9, cols=2))
+    r = DepthRenderer(CFG, scene, backend="extrusion")
+    o, rwc = camera_pose_w(CFG, pos, rot)
+    cand, cand_d, count = r._candidates(
+        wp.from_torch(o.contiguous(), dtype=wp.vec3),
+        wp.from_torch(rwc.contiguous(), dtype=wp.mat33),
+        tiles.to(torch.int32),
+    )
+    order = np.argsort(scene.box_tile, kind="stable")  # candidate ids index tile-sorted boxes
+
+    @wp.kernel
+    def hit_faces(mesh: wp.uint64, cam_o: wp.array(dtype=wp.vec3), cam_r: wp.array(dtype=wp.mat33),
+                  dirs: wp.array(dtype=wp.vec3), out: wp.array2d(dtype=wp.int32)):  # fmt: skip
+        n, p = wp.tid()
+        q = wp.mesh_query_ray(mesh, cam_o[n], cam_r[n] * dirs[p], 5.0)
+        out[n, p] = wp.where(q.result, q.face, -1)
+
+    ref = DepthRenderer(CFG, scene, backend="warp")
+    faces = torch.empty((64, 60 * 86), dtype=torch.int32)
+    wp.launch(hit_faces, dim=(64, 60 * 86), device="cpu",
+              inputs=[ref._mesh.id, wp.from_torch(o.contiguous(), dtype=wp.vec3),
+                      wp.from_torch(rwc.contiguous(), dtype=wp.mat33), ref._dirs],
+              outputs=[wp.from_torch(faces)])  # fmt: skip
+    floor_faces = 2 * scene.num_tiles
+    total_hit = 0
+    for i in range(64):
+        f = faces[i]
+        hit = set(((f[f >= floor_faces] - floor_faces) // 10).tolist())
+        listed = set(order[cand[i, : count[i]].numpy()].tolist())
+        assert hit <= listed, (i, hit - listed)
+        d = cand_d[i, : count[i]]
+        assert torch.all(d[1:] >= d[:-1])
+        total_hit += len(hit)
+    assert total_hit > 64  # most cameras see boxes
+    assert float(count.float().mean()) < 0.6 * len(scene.boxes_w) / 2  # and culling culls

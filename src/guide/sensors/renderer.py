@@ -5,10 +5,13 @@ Two backends, same inputs and outputs:
 * ``"warp"`` — the general reference and the GPU path: one ``wp.Mesh`` (BVH) of the scene's
   triangle mesh and ``wp.mesh_query_ray`` per pixel. Works for any mesh.
 * ``"extrusion"`` — the fast CPU path for scenes made of axis-aligned vertical boxes on a flat
-  floor (every guide terrain): each ray is intersected in closed form with the floor plane and,
-  walking a uniform 2-D grid of box lists of its own tile (2-D DDA over the ray's xy
-  projection, nearest cells first, stopping once a hit is closer than the next cell), with the
-  boxes of the cells it crosses (3-D slab test). No BVH, exact up to float rounding.
+  floor (every guide terrain). A first pass per camera lists the boxes of its own tile that
+  some ray of the frustum could reach (within ``far`` and inside the wedge of ray directions
+  seen from above), sorted by their horizontal distance from the camera. Then each ray is
+  intersected in closed form with the floor plane and with those boxes, nearest first (3-D
+  slab test), stopping as soon as the next box's distance exceeds the current hit: a ray can
+  only reach box k at ``t >= dist_k / |d_xy|``. No BVH, exact up to float rounding, and a
+  camera usually tests one to three boxes per ray.
 
 On CPU a launch is split over ``num_threads`` Python threads (a Warp CPU launch releases the
 GIL); on CUDA it is one launch on torch's current stream. Inputs and the output are torch
@@ -18,7 +21,6 @@ tensors shared zero-copy with Warp.
 from __future__ import annotations
 
 import logging
-import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -30,7 +32,7 @@ import warp as wp
 from guide.config.sensors import CameraConfig
 from guide.sensors._launch import launch_frames
 from guide.sensors.camera import camera_pose_w, crop_pixel_dirs
-from guide.sensors.scene import BoxScene, as_scene
+from guide.sensors.scene import as_scene
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +62,97 @@ def _mesh_depth_kernel(
     out[n, p] = z
 
 
+@wp.kernel(enable_backward=False)
+def _extrusion_candidates_kernel(
+    cam_o: wp.array(dtype=wp.vec3),
+    cam_r: wp.array(dtype=wp.mat33),
+    env_tile: wp.array(dtype=wp.int32),
+    tile_start: wp.array(dtype=wp.int32),
+    box_lo: wp.array(dtype=wp.vec3),
+    box_hi: wp.array(dtype=wp.vec3),
+    yz_lo: wp.vec2,
+    yz_hi: wp.vec2,
+    reach: float,
+    cand: wp.array2d(dtype=wp.int32),
+    cand_d: wp.array2d(dtype=float),
+    count: wp.array(dtype=wp.int32),
+):
+    # One thread per camera: the boxes of its tile that some ray could hit, sorted by their xy
+    # distance from the camera (a ray can only hit box k at t >= dist_k / |d_xy|).
+    n = wp.tid()
+    o = cam_o[n]
+    r = cam_r[n]
+    ex = wp.vec2(r[0, 0], r[1, 0])
+    ey = wp.vec2(r[0, 1], r[1, 1])
+    ez = wp.vec2(r[0, 2], r[1, 2])
+    h = wp.vec2(0.0, 0.0)
+    le = wp.length(ex)
+    if le > 1.0e-6:
+        h = ex / le
+        f0 = wp.dot(ex, h)
+        fy = wp.dot(ey, h)
+        fz = wp.dot(ez, h)
+        fmin = f0 + wp.min(fy * yz_lo[0], fy * yz_hi[0]) + wp.min(fz * yz_lo[1], fz * yz_hi[1])
+        if fmin <= 0.0:
+            h = wp.vec2(0.0, 0.0)
+    # Wedge of ray xy directions: spanned by the 4 corner rays (a parallelogram of directions
+    # that excludes the origin when all rays move along +h).
+    nl = wp.vec2(0.0, 0.0)
+    nr = wp.vec2(0.0, 0.0)
+    if h[0] != 0.0 or h[1] != 0.0:
+        amin = wp.float32(1.0e9)
+        amax = wp.float32(-1.0e9)
+        cmin = wp.vec2(0.0, 0.0)
+        cmax = wp.vec2(0.0, 0.0)
+        for c in range(4):
+            yy = yz_lo[0]
+            if c % 2 == 1:
+                yy = yz_hi[0]
+            zz = yz_lo[1]
+            if c >= 2:
+                zz = yz_hi[1]
+            v = ex + yy * ey + zz * ez
+            a = wp.atan2(h[0] * v[1] - h[1] * v[0], wp.dot(h, v))
+            if a < amin:
+                amin = a
+                cmin = v
+            if a > amax:
+                amax = a
+                cmax = v
+        # outward normals of the two edge lines (through the camera)
+        nl = wp.vec2(-cmax[1], cmax[0])  # left of the most counter-clockwise edge
+        nr = wp.vec2(cmin[1], -cmin[0])  # right of the most clockwise edge
+    t = env_tile[n]
+    m = wp.int32(0)
+    for b in range(tile_start[t], tile_start[t + 1]):
+        lo = box_lo[b]
+        hi = box_hi[b]
+        # xy distance from the camera to the box footprint
+        dx = wp.max(wp.max(lo[0] - o[0], o[0] - hi[0]), 0.0)
+        dy = wp.max(wp.max(lo[1] - o[1], o[1] - hi[1]), 0.0)
+        dist = wp.sqrt(dx * dx + dy * dy)
+        # farthest corner along h (all rays move along +h when h != 0)
+        fx = wp.max((lo[0] - o[0]) * h[0], (hi[0] - o[0]) * h[0])
+        fyy = wp.max((lo[1] - o[1]) * h[1], (hi[1] - o[1]) * h[1])
+        # the footprint's nearest corner to each edge line's inside
+        sl = wp.min((lo[0] - o[0]) * nl[0], (hi[0] - o[0]) * nl[0]) + wp.min(
+            (lo[1] - o[1]) * nl[1], (hi[1] - o[1]) * nl[1]
+        )
+        sr = wp.min((lo[0] - o[0]) * nr[0], (hi[0] - o[0]) * nr[0]) + wp.min(
+            (lo[1] - o[1]) * nr[1], (hi[1] - o[1]) * nr[1]
+        )
+        if dist <= reach and fx + fyy >= 0.0 and sl <= 0.0 and sr <= 0.0:
+            j = m
+            while j > 0 and cand_d[n, j - 1] > dist:
+                cand[n, j] = cand[n, j - 1]
+                cand_d[n, j] = cand_d[n, j - 1]
+                j -= 1
+            cand[n, j] = b
+            cand_d[n, j] = dist
+            m += 1
+    count[n] = m
+
+
 @wp.func
 def _safe_inv(x: float):
     if wp.abs(x) < 1.0e-12:
@@ -74,75 +167,43 @@ def _extrusion_depth_kernel(
     cam_o: wp.array(dtype=wp.vec3),
     cam_r: wp.array(dtype=wp.mat33),
     dirs: wp.array(dtype=wp.vec3),
-    env_tile: wp.array(dtype=wp.int32),
     env0: int,
-    grid_origin: wp.array(dtype=wp.vec2),
-    grid_nx: wp.array(dtype=wp.int32),
-    grid_ny: wp.array(dtype=wp.int32),
-    grid_cell0: wp.array(dtype=wp.int32),
-    cell_start: wp.array(dtype=wp.int32),
-    cell_boxes: wp.array(dtype=wp.int32),
+    width: int,
+    height: int,
+    cand: wp.array2d(dtype=wp.int32),
+    cand_d: wp.array2d(dtype=float),
+    count: wp.array(dtype=wp.int32),
     box_lo: wp.array(dtype=wp.vec3),
     box_hi: wp.array(dtype=wp.vec3),
-    inv_cell: float,
     floor_z: float,
     far: float,
     out: wp.array2d(dtype=float),
 ):
+    # One thread per image row. Per ray: the floor plane in closed form, then slab tests of the
+    # camera's candidate boxes nearest first, stopping once no further box can be nearer.
     tid = wp.tid()
-    npix = dirs.shape[0]
-    k = tid // npix
-    p = tid - k * npix
+    k = tid // height
+    i = tid - k * height
     n = env0 + k
     o = cam_o[n]
-    d = cam_r[n] * dirs[p]  # optical-axis component 1: ray parameter == z-depth
-    best = far
-    if d[2] < 0.0:
-        tf = (floor_z - o[2]) / d[2]
-        if tf >= 0.0 and tf < best:
-            best = tf
-    inv = wp.vec3(_safe_inv(d[0]), _safe_inv(d[1]), _safe_inv(d[2]))
-
-    tile = env_tile[n]
-    g0 = grid_origin[tile]
-    nx = grid_nx[tile]
-    ny = grid_ny[tile]
-    base = grid_cell0[tile]
-    # Ray in grid units: cell (ix, iy) covers [ix, ix+1) x [iy, iy+1).
-    px = (o[0] - g0[0]) * inv_cell
-    py = (o[1] - g0[1]) * inv_cell
-    ix_inv = inv[0] / inv_cell  # dt per grid unit along x
-    iy_inv = inv[1] / inv_cell
-    t0 = wp.float32(0.0)
-    t1 = best
-    ta = (0.0 - px) * ix_inv
-    tb = (float(nx) - px) * ix_inv
-    t0 = wp.max(t0, wp.min(ta, tb))
-    t1 = wp.min(t1, wp.max(ta, tb))
-    ta = (0.0 - py) * iy_inv
-    tb = (float(ny) - py) * iy_inv
-    t0 = wp.max(t0, wp.min(ta, tb))
-    t1 = wp.min(t1, wp.max(ta, tb))
-    if t0 <= t1:
-        ix = wp.clamp(int(wp.floor(px + t0 * d[0] * inv_cell)), 0, nx - 1)
-        iy = wp.clamp(int(wp.floor(py + t0 * d[1] * inv_cell)), 0, ny - 1)
-        sx = wp.int32(1)
-        nxt_x = (float(ix + 1) - px) * ix_inv
-        if d[0] < 0.0:
-            sx = -1
-            nxt_x = (float(ix) - px) * ix_inv
-        sy = wp.int32(1)
-        nxt_y = (float(iy + 1) - py) * iy_inv
-        if d[1] < 0.0:
-            sy = -1
-            nxt_y = (float(iy) - py) * iy_inv
-        dtx = wp.abs(ix_inv)
-        dty = wp.abs(iy_inv)
-        going = wp.int32(1)
-        while going == 1:
-            c = base + iy * nx + ix
-            for j in range(cell_start[c], cell_start[c + 1]):
-                b = cell_boxes[j]
+    rm = cam_r[n]
+    m = count[n]
+    for jj in range(width):
+        p = i * width + jj
+        d = rm * dirs[p]
+        best = far
+        if d[2] < 0.0:
+            tf = (floor_z - o[2]) / d[2]
+            if tf >= 0.0 and tf < best:
+                best = tf
+        dxy = wp.sqrt(d[0] * d[0] + d[1] * d[1])
+        inv = wp.vec3(_safe_inv(d[0]), _safe_inv(d[1]), _safe_inv(d[2]))
+        j = wp.int32(0)
+        while j < m:
+            if cand_d[n, j] > best * dxy:
+                j = m
+            else:
+                b = cand[n, j]
                 la = wp.cw_mul(box_lo[b] - o, inv)
                 ha = wp.cw_mul(box_hi[b] - o, inv)
                 tmin = wp.max(
@@ -152,85 +213,14 @@ def _extrusion_depth_kernel(
                     wp.min(wp.max(la[0], ha[0]), wp.max(la[1], ha[1])), wp.max(la[2], ha[2])
                 )
                 if tmax >= tmin and tmax >= 0.0:
-                    th = tmin
-                    if tmin < 0.0:
-                        th = tmax  # origin inside the box: the exit face, as a mesh cast sees
-                    if th < best:
-                        best = th
-            t_exit = wp.min(nxt_x, nxt_y)
-            if best <= t_exit or t_exit >= t1:
-                going = 0
-            elif nxt_x < nxt_y:
-                ix += sx
-                nxt_x += dtx
-                if ix < 0 or ix >= nx:
-                    going = 0
-            else:
-                iy += sy
-                nxt_y += dty
-                if iy < 0 or iy >= ny:
-                    going = 0
-    out[n, p] = best
+                    th = wp.where(tmin < 0.0, tmax, tmin)
+                    best = wp.min(best, th)
+                j += 1
+        out[n, p] = best
 
 
 def _wp_device(device: torch.device) -> str:
     return "cpu" if device.type == "cpu" else f"cuda:{device.index or 0}"
-
-
-def build_tile_grids(scene: BoxScene, cell: float) -> dict[str, np.ndarray]:
-    """Uniform 2-D grids of box lists, one per tile, in CSR form.
-
-    Each tile's grid covers the xy bounding box of its boxes (plus a 1 mm margin) with square
-    cells of side ``cell`` [m]; a box is listed in every cell its footprint overlaps.
-
-    Returns numpy arrays: ``origin (T, 2)`` [m], ``nx``, ``ny``, ``cell0`` (T,) int32 (first
-    global cell of each tile), ``cell_start (C+1,)`` int32 and ``cell_boxes (L,)`` int32.
-    """
-    t_count = scene.num_tiles
-    boxes = scene.boxes_w.astype(np.float64)
-    tiles = scene.box_tile
-    origin = scene.tile_origins.astype(np.float64).copy()
-    upper = origin + cell
-    if len(boxes):
-        lo = np.full((t_count, 2), np.inf)
-        hi = np.full((t_count, 2), -np.inf)
-        np.minimum.at(lo, tiles, boxes[:, 0:2])
-        np.maximum.at(hi, tiles, boxes[:, 2:4])
-        has = np.isfinite(lo[:, 0])
-        origin[has] = lo[has] - 1e-3
-        upper[has] = hi[has] + 1e-3
-    nxy = np.maximum(np.ceil((upper - origin) / cell).astype(np.int64), 1)
-    ncell = nxy[:, 0] * nxy[:, 1]
-    cell0 = np.concatenate([[0], np.cumsum(ncell)[:-1]]).astype(np.int64)
-    total = int(ncell.sum())
-    if len(boxes):
-        g = (boxes[:, 0:4] - np.tile(origin[tiles], 2)) / cell
-        eps = 1e-6
-        i0 = np.clip(np.floor(g[:, 0:2] - eps), 0, nxy[tiles] - 1).astype(np.int64)
-        i1 = np.clip(np.floor(g[:, 2:4] + eps), 0, nxy[tiles] - 1).astype(np.int64)
-        span = i1 - i0 + 1
-        count = span[:, 0] * span[:, 1]
-        box_id = np.repeat(np.arange(len(boxes)), count)
-        local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
-        sx = np.repeat(span[:, 0], count)
-        cx = np.repeat(i0[:, 0], count) + local % sx
-        cy = np.repeat(i0[:, 1], count) + local // sx
-        gcell = cell0[tiles[box_id]] + cy * nxy[tiles[box_id], 0] + cx
-        order = np.argsort(gcell, kind="stable")
-        cell_boxes = box_id[order]
-        counts = np.bincount(gcell, minlength=total)
-    else:
-        cell_boxes = np.zeros(0, dtype=np.int64)
-        counts = np.zeros(total, dtype=np.int64)
-    cell_start = np.concatenate([[0], np.cumsum(counts)])
-    return {
-        "origin": origin.astype(np.float32),
-        "nx": nxy[:, 0].astype(np.int32),
-        "ny": nxy[:, 1].astype(np.int32),
-        "cell0": cell0.astype(np.int32),
-        "cell_start": cell_start.astype(np.int32),
-        "cell_boxes": cell_boxes.astype(np.int32),
-    }
 
 
 class DepthRenderer:
@@ -244,7 +234,6 @@ class DepthRenderer:
         backend: ``"warp"`` (mesh BVH, the reference) or ``"extrusion"`` (boxes on a floor).
         num_threads: CPU threads a launch is split over (default: ``min(os.cpu_count(), 2)``);
             ignored on CUDA.
-        grid_cell: side of the extrusion backend's 2-D box-list cells [m].
     """
 
     def __init__(
@@ -254,14 +243,11 @@ class DepthRenderer:
         device: torch.device | str = "cpu",
         backend: str = "warp",
         num_threads: int | None = None,
-        grid_cell: float = 0.5,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"unknown depth backend {backend!r}; valid: {', '.join(BACKENDS)}")
         if not isinstance(camera_cfg, CameraConfig):
             raise ValueError(f"camera_cfg must be a CameraConfig, got {type(camera_cfg).__name__}")
-        if not (grid_cell > 0 and math.isfinite(grid_cell)):
-            raise ValueError(f"grid_cell must be a positive length [m], got {grid_cell}")
         wp.init()
         self.cfg = camera_cfg
         self.backend = backend
@@ -293,22 +279,26 @@ class DepthRenderer:
             )
             self._kernel = _mesh_depth_kernel
         else:
-            grids = build_tile_grids(self.scene, grid_cell)
-            self.grid_cell = float(grid_cell)
+            sc = self.scene
+            order = np.argsort(sc.box_tile, kind="stable")
+            boxes = sc.boxes_w[order]
+            per_tile = np.bincount(sc.box_tile, minlength=self.num_tiles)
+            tile_start = np.concatenate([[0], np.cumsum(per_tile)]).astype(np.int32)
+            self._max_candidates = max(1, int(per_tile.max()) if len(per_tile) else 1)
 
             def arr(x: np.ndarray, dtype: Any) -> Any:
                 return wp.array(np.ascontiguousarray(x), dtype=dtype, device=self._wp_dev)
 
-            self._grid = (
-                arr(grids["origin"], wp.vec2),
-                arr(grids["nx"], wp.int32),
-                arr(grids["ny"], wp.int32),
-                arr(grids["cell0"], wp.int32),
-                arr(grids["cell_start"], wp.int32),
-                arr(grids["cell_boxes"], wp.int32),
-                arr(self.scene.boxes_w[:, [0, 1, 4]].reshape(-1, 3), wp.vec3),
-                arr(self.scene.boxes_w[:, [2, 3, 5]].reshape(-1, 3), wp.vec3),
+            self._boxes = (
+                arr(tile_start, wp.int32),
+                arr(boxes[:, [0, 1, 4]].reshape(-1, 3), wp.vec3),
+                arr(boxes[:, [2, 3, 5]].reshape(-1, 3), wp.vec3),
             )
+            d = self._dirs_t
+            self._yz_lo = wp.vec2(float(d[:, 1].min()), float(d[:, 2].min()))
+            self._yz_hi = wp.vec2(float(d[:, 1].max()), float(d[:, 2].max()))
+            # farthest horizontal reach of a ray within z-depth `far` [m]
+            self._reach = float(camera_cfg.far * d.norm(dim=1).max()) + 1e-3
             self._kernel = _extrusion_depth_kernel
         wp.load_module(__name__, device=self._wp_dev)  # compile now, not inside the worker threads
 
@@ -394,19 +384,41 @@ class DepthRenderer:
             def args(env0: int) -> list[Any]:
                 return [self._mesh.id, o_wp, r_wp, self._dirs, env0, far, out_wp]
 
+            self._launch(n, self.rays_per_frame, args)
         else:
-            t_wp = wp.from_torch(tiles.contiguous(), dtype=wp.int32)
+            cand, cand_d, count = self._candidates(o_wp, r_wp, tiles)
+            cw, cdw, cntw = wp.from_torch(cand), wp.from_torch(cand_d), wp.from_torch(count)
+            h, w = self.shape
+            floor_z = float(self.scene.floor_z)
+            _, lo, hi = self._boxes
 
             def args(env0: int) -> list[Any]:
-                return [
-                    o_wp, r_wp, self._dirs, t_wp, env0, *self._grid[:8],
-                    1.0 / self.grid_cell, float(self.scene.floor_z), far, out_wp,
-                ]  # fmt: skip
+                return [o_wp, r_wp, self._dirs, env0, w, h, cw, cdw, cntw, lo, hi, floor_z,
+                        far, out_wp]  # fmt: skip
 
-        self._launch(n, args)
+            self._launch(n, h, args)
         return out.reshape(n, *self.shape)
 
-    def _launch(self, n: int, args: Any) -> None:
-        launch_frames(
-            self._kernel, n, self.rays_per_frame, args, self.device, self._pool, self.num_threads
-        )
+    def _candidates(
+        self, o_wp: Any, r_wp: Any, tiles: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Extrusion pass 1: per camera, the boxes some ray could hit, nearest first.
+
+        Returns ``cand (N, K) int32`` box indices (into the tile-sorted box arrays),
+        ``cand_d (N, K) float32`` their horizontal distances [m] and ``count (N,) int32``."""
+        n, k = tiles.shape[0], self._max_candidates
+        cand = torch.empty((n, k), dtype=torch.int32, device=self.device)
+        cand_d = torch.empty((n, k), dtype=torch.float32, device=self.device)
+        count = torch.empty((n,), dtype=torch.int32, device=self.device)
+        t_wp = wp.from_torch(tiles.contiguous(), dtype=wp.int32)
+        start, lo, hi = self._boxes
+        outs = [wp.from_torch(cand), wp.from_torch(cand_d), wp.from_torch(count)]
+
+        def args(env0: int) -> list[Any]:
+            return [o_wp, r_wp, t_wp, start, lo, hi, self._yz_lo, self._yz_hi, self._reach, *outs]
+
+        launch_frames(_extrusion_candidates_kernel, n, 1, args, self.device, None, 1)
+        return cand, cand_d, count
+
+    def _launch(self, n: int, per_frame: int, args: Any) -> None:
+        launch_frames(self._kernel, n, per_frame, args, self.device, self._pool, self.num_threads)
