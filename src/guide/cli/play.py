@@ -44,16 +44,19 @@ def rollout(args: argparse.Namespace) -> dict:
     episodes = sample_episodes(
         args.kind, args.level, [args.layout_seed], 1, (args.min_dist, args.max_dist), args.seed
     )
-    env = make_env(args.preset, num_envs=1, seed=args.seed, device=args.device, episodes=episodes)
-    obs = env.observations()
     policy = None
     state = None
+    env_cfg = args.preset
     if args.policy == "checkpoint":
         if not args.checkpoint:
-            raise SystemExit("guide play: --policy checkpoint needs --checkpoint CKPT")
+            raise ValueError("--policy checkpoint needs --checkpoint CKPT")
         from guide.rl.checkpoint import load_policy
 
-        policy, _ = load_policy(args.checkpoint, args.device)
+        policy, train_cfg = load_policy(args.checkpoint, args.device)
+        env_cfg = train_cfg.env  # the env the policy was trained in (same observations)
+    env = make_env(env_cfg, num_envs=1, seed=args.seed, device=args.device, episodes=episodes)
+    obs = env.observations()
+    if policy is not None:
         state = policy.initial_state(1, env.device)
     follower = RouteFollower(env) if args.policy == "route" else None
     gen = torch.Generator().manual_seed(args.seed)
