@@ -1,0 +1,41 @@
+"""Depth figures: rays/s of both ray casters, their speed ratio and their agreement.
+
+The poses are the ``N`` robots of the bench env where its other figures left them (spawned on
+the curriculum tiles and walked a few steps), so each ray sees the scenes training renders. One
+call is ``DepthRenderer.render(base_pos_w, base_rot_w, tile_ids)`` of the crop region (no noise,
+no preprocessing): ``rays/s = N * rays_per_frame / median call time``. ``warp`` is the general
+reference (``wp.mesh_query_ray`` on the merged mesh BVH), ``extrusion`` the fast path for
+vertical boxes on a flat floor; ``depth_extrusion_within_1cm_pct`` is the share of pixels of
+one render on which the two agree within 1 cm.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from guide.bench.harness import DEPTH_BACKENDS, RunContext, put
+
+
+def measure(ctx: RunContext, env: Any, n: int) -> None:
+    """Fill ``depth_rays_per_s[backend][n]``, ``depth_speedup_extrusion_vs_warp[n]`` and
+    ``depth_extrusion_within_1cm_pct[n]``."""
+    from guide.sensors import DepthRenderer
+
+    pos = env.base_pos_w.clone()
+    rot = env.base_rot_w.clone()
+    tiles = env.tile.clone()
+    threads = ctx.cfg.depth_threads or None
+    seconds: dict[str, float] = {}
+    frames = {}
+    for backend in DEPTH_BACKENDS:
+        renderer = DepthRenderer(
+            env.cfg.camera, env.world, ctx.device, backend=backend, num_threads=threads
+        )
+        frames[backend] = renderer.render(pos, rot, tiles)
+        t = ctx.timing(lambda r=renderer: r.render(pos, rot, tiles)).median_s
+        seconds[backend] = t
+        put(ctx.results, "depth_rays_per_s", n, n * renderer.rays_per_frame / t, sub=backend)
+        del renderer
+    put(ctx.results, "depth_speedup_extrusion_vs_warp", n, seconds["warp"] / seconds["extrusion"])
+    close = (frames["extrusion"] - frames["warp"]).abs() <= 0.01
+    put(ctx.results, "depth_extrusion_within_1cm_pct", n, 100.0 * float(close.float().mean()))

@@ -1,0 +1,603 @@
+"""The benchmark harness: figure registry, timing, machine description, table and JSON.
+
+A *figure* is one measured quantity under a fixed JSON key (:data:`FIGURES`), stored as a dict
+keyed by the size it was measured at, as a string (``{"64": 1234.5, "256": ...}``); the size is
+the number of parallel envs ``N`` except for ``actor_ms_per_step`` (batch size) and
+``matmul_gflops`` (matrix side). ``depth_rays_per_s`` nests one level deeper, by backend
+(``{"warp": {"64": ...}, "extrusion": {...}}``). Besides the figures a result holds ``meta``
+(machine, versions, settings, notes) and ``targets`` (issue 10's goals at N = 256 and whether
+they were met). A figure that could not be measured at a size reads ``None`` there and says why
+in ``meta["notes"]``.
+
+Timing: :func:`time_call` makes ``warmup`` untimed calls, then ``repeats`` timed repeats, each
+looping the call until it lasted at least ``min_repeat_s``; the figure is the median per-call
+time. CUDA work is synchronised before every clock read.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import gc
+import json
+import logging
+import math
+import os
+import platform
+import resource
+import statistics
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from guide.bench.config import BenchConfig
+from guide.config.base import ConfigError, to_dict
+
+log = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 1
+"""Version of the JSON layout written by :func:`save_results` (bump on incompatible changes)."""
+
+DEPTH_BACKENDS = ("warp", "extrusion")
+"""Backends of ``depth_rays_per_s`` (the nested level of that figure)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Figure:
+    """One figure of the benchmark report."""
+
+    key: str
+    """JSON key (stable)."""
+    family: str
+    """Measuring module: ``depth``, ``locomotion``, ``env``, ``actor``, ``update``, ``train``."""
+    unit: str
+    """Unit of the stored value."""
+    keyed_by: str
+    """What the inner keys are: ``N`` (parallel envs), ``batch`` or ``matrix side``."""
+    text: str
+    """One-line description (table label and docs)."""
+    scale: float = 1.0
+    """The table prints ``value / scale`` ..."""
+    table_unit: str = ""
+    """... in this unit (default: ``unit``)."""
+    nested: tuple[str, ...] = ()
+    """Names of an extra level between the key and the sizes (depth backends)."""
+
+
+FIGURES: dict[str, Figure] = {
+    f.key: f
+    for f in (
+        Figure("depth_rays_per_s", "depth", "rays/s", "N",
+               "depth ray casting (crop only), per backend", 1e6, "Mrays/s", DEPTH_BACKENDS),
+        Figure("depth_speedup_extrusion_vs_warp", "depth", "x", "N",
+               "extrusion caster speed-up over the Warp mesh reference"),
+        Figure("depth_extrusion_within_1cm_pct", "depth", "%", "N",
+               "extrusion pixels within 1 cm of the Warp reference"),
+        Figure("locomotion_substeps_per_s", "locomotion", "sub-steps/s", "N",
+               "surrogate locomotion, 200 Hz sub-steps x envs", 1e6, "M/s"),
+        Figure("env_steps_per_s", "env", "steps/s", "N",
+               "NavEnv policy steps x envs per second, depth included"),
+        Figure("actor_ms_per_step", "actor", "ms", "batch",
+               "actor act() per policy step (inference mode)"),
+        Figure("update_samples_per_s", "update", "samples/s", "N",
+               "PPO gradient step on one mini-batch (N / mini-batches envs x T steps)"),
+        Figure("update_mflop_per_sample", "update", "MFLOP", "N",
+               "model FLOPs per sample of that step (FlopCounterMode, fwd + bwd)"),
+        Figure("update_mfu", "update", "1", "N",
+               "achieved update FLOP rate / dense matmul rate of this run"),
+        Figure("feature_reuse_speedup", "update", "x", "N",
+               "update speed-up of reusing per-frame depth features vs re-encoding all 8"),
+        Figure("matmul_gflops", "update", "GFLOP/s", "matrix side",
+               "dense fp32 matmul rate (the MFU reference)"),
+        Figure("train_samples_per_s", "train", "samples/s", "N",
+               "whole training iteration (rollout + PPO update), samples = T x N"),
+        Figure("env_fraction", "train", "1", "N", "env.step share of a whole iteration"),
+        Figure("iteration_s", "train", "s", "N", "wall time of one training iteration"),
+        Figure("peak_memory_mb", "train", "MB", "N",
+               "peak memory building the env and training at N (CPU: RSS; CUDA: allocator)"),
+    )
+}  # fmt: skip
+"""Every figure the harness can measure, by JSON key."""
+
+FAMILIES = ("env", "depth", "locomotion", "train", "actor", "update")
+"""Measuring modules, in the order they run for each size."""
+
+TARGETS: dict[str, tuple[str, str, float]] = {
+    "env_steps_per_s": ("256", ">=", 2000.0),
+    "update_mfu": ("256", ">=", 0.30),
+    "env_fraction": ("256", "<=", 0.25),
+}
+"""Issue 10's goals on a 2-core CPU: figure -> (N, comparison, value)."""
+
+
+# ---------------------------------------------------------------------------------- selection
+def resolve_only(only: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """Figure keys to measure: ``only`` (validated) or every key of :data:`FIGURES`.
+
+    Raises:
+        ConfigError: an unknown key; the message lists the valid ones.
+    """
+    keys = tuple(k.strip() for k in only if k.strip())
+    bad = [k for k in keys if k not in FIGURES]
+    if bad:
+        raise ConfigError(
+            f"unknown figure key(s) {', '.join(map(repr, bad))}; valid keys: {', '.join(FIGURES)}"
+        )
+    return keys or tuple(FIGURES)
+
+
+# ---------------------------------------------------------------------------------- timing
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """Result of :func:`time_call`."""
+
+    median_s: float
+    """Median over repeats of the mean per-call time [s]."""
+    per_call_s: tuple[float, ...]
+    """Mean per-call time of each repeat [s]."""
+    calls: int
+    """Timed calls in total."""
+
+    @property
+    def spread(self) -> float:
+        """max / min of the repeats (1.0 = perfectly steady; > 1.2 suggests a busy machine)."""
+        return max(self.per_call_s) / max(min(self.per_call_s), 1e-12)
+
+
+def device_sync(device: torch.device | str) -> Callable[[], None]:
+    """A function that waits for queued work on ``device`` (a no-op on CPU)."""
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        return lambda: torch.cuda.synchronize(dev)
+    return lambda: None
+
+
+def time_call(
+    fn: Callable[[], Any],
+    repeats: int,
+    warmup: int,
+    min_repeat_s: float,
+    sync: Callable[[], None] | None = None,
+) -> Timing:
+    """Median per-call wall time of ``fn()``.
+
+    ``warmup`` untimed calls, then ``repeats`` repeats; a repeat calls ``fn`` until at least
+    ``min_repeat_s`` seconds have passed (at least once) and records elapsed / calls.
+    ``sync`` (e.g. :func:`device_sync`) runs before every clock read.
+    """
+    if repeats < 1 or warmup < 0:
+        raise ValueError(f"time_call needs repeats >= 1 and warmup >= 0, got {repeats}, {warmup}")
+    sync = sync or (lambda: None)
+    for _ in range(warmup):
+        fn()
+    sync()
+    per_call: list[float] = []
+    calls = 0
+    for _ in range(repeats):
+        k = 0
+        t0 = time.perf_counter()
+        while True:
+            fn()
+            k += 1
+            sync()
+            elapsed = time.perf_counter() - t0
+            if elapsed >= min_repeat_s:
+                break
+        per_call.append(elapsed / k)
+        calls += k
+    return Timing(statistics.median(per_call), tuple(per_call), calls)
+
+
+# ---------------------------------------------------------------------------------- memory
+class PeakMemory:
+    """Peak memory over a stretch of work, in MB (2^20 bytes).
+
+    CPU: the process's resident-set high-water mark (``VmHWM``), reset at :meth:`reset` by
+    writing 5 to ``/proc/self/clear_refs`` (Linux); where that is not possible the peak is the
+    process-lifetime ``ru_maxrss`` and :attr:`method` says so. CUDA: torch's allocator peak
+    (``torch.cuda.max_memory_allocated``), reset with ``reset_peak_memory_stats``.
+    """
+
+    def __init__(self, device: torch.device | str) -> None:
+        self.device = torch.device(device)
+        if self.device.type == "cuda":
+            self.method = "cuda_max_memory_allocated"
+        elif _clear_refs_works():
+            self.method = "cpu_vmhwm_reset"
+        else:
+            self.method = "cpu_ru_maxrss_lifetime"
+
+    def reset(self) -> None:
+        """Start a new measurement."""
+        if self.device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(self.device)
+        elif self.method == "cpu_vmhwm_reset":
+            _write_clear_refs()
+
+    def peak_mb(self) -> float:
+        """Peak since :meth:`reset` [MB]."""
+        if self.device.type == "cuda":
+            return torch.cuda.max_memory_allocated(self.device) / 2**20
+        if self.method == "cpu_vmhwm_reset":
+            return _proc_status_kb("VmHWM") / 1024
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def _proc_status_kb(field: str) -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return float(line.split()[1])
+    raise OSError(f"/proc/self/status has no {field}")
+
+
+def _write_clear_refs() -> None:
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
+
+
+def _clear_refs_works() -> bool:
+    try:
+        _write_clear_refs()
+        _proc_status_kb("VmHWM")
+        return True
+    except OSError:
+        return False
+
+
+def rss_mb() -> float | None:
+    """Current resident set of this process [MB], None where ``/proc`` is unavailable."""
+    try:
+        return _proc_status_kb("VmRSS") / 1024
+    except OSError:
+        return None
+
+
+# ---------------------------------------------------------------------------------- machine
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _load() -> float | None:
+    """1-minute load average (runnable processes; > cores means the figures are contended)."""
+    return round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
+
+
+def machine_info(device: torch.device | str) -> dict[str, Any]:
+    """The machine and software a run measured: CPU model and cores, load, versions, threads,
+    and the CUDA device (name, capability, memory) when ``device`` is CUDA."""
+    import numpy as np
+    import warp as wp
+
+    import guide
+
+    dev = torch.device(device)
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        usable = os.cpu_count()
+    info: dict[str, Any] = {
+        "cpu_model": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "cpus_usable": usable,
+        "load_average_1m": _load(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "warp": wp.config.version,
+        "numpy": np.__version__,
+        "guide": guide.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "torch_interop_threads": torch.get_num_interop_threads(),
+        "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
+        "device": str(dev),
+        "cuda_available": torch.cuda.is_available(),
+    }
+    if dev.type == "cuda":
+        props = torch.cuda.get_device_properties(dev)
+        info.update(
+            cuda_device=props.name,
+            cuda_capability=f"{props.major}.{props.minor}",
+            cuda_memory_gb=round(props.total_memory / 2**30, 2),
+            cuda_version=torch.version.cuda,
+        )
+    try:
+        from guide.rl.checkpoint import git_hash
+
+        info["git"] = git_hash()
+    except Exception:  # git metadata is a nicety, never a failure
+        info["git"] = "unknown"
+    return info
+
+
+def describe_machine(meta: Mapping[str, Any]) -> str:
+    """Two lines describing the machine of a result's ``meta``."""
+    m = meta.get("machine", {})
+    line1 = (
+        f"machine: {m.get('cpu_model')} ({m.get('cpus_usable')}/{m.get('cpu_count')} cores usable,"
+        f" 1-min load {m.get('load_average_1m')} -> {m.get('load_average_1m_end')}), "
+        f"{m.get('platform')}"
+    )
+    dev = m.get("device")
+    if m.get("cuda_device"):
+        dev = f"{dev} = {m['cuda_device']} (sm {m.get('cuda_capability')}, "
+        dev += f"{m.get('cuda_memory_gb')} GB, CUDA {m.get('cuda_version')})"
+    line2 = (
+        f"device: {dev}; torch {m.get('torch')} ({m.get('torch_threads')} threads, "
+        f"OMP_NUM_THREADS={m.get('omp_num_threads_env')}), warp {m.get('warp')}, "
+        f"depth threads {meta.get('depth_threads')}; preset {meta.get('preset')}"
+        f"{' (quick)' if meta.get('quick') else ''}; git {m.get('git')}"
+    )
+    return line1 + "\n" + line2
+
+
+# ---------------------------------------------------------------------------------- results
+def empty_results(keys: tuple[str, ...]) -> dict[str, Any]:
+    """The figure dicts of ``keys``, empty (nested ones with one empty dict per sub-key)."""
+    out: dict[str, Any] = {}
+    for k in keys:
+        fig = FIGURES[k]
+        out[k] = {sub: {} for sub in fig.nested} if fig.nested else {}
+    return out
+
+
+def put(results: dict[str, Any], key: str, size: int | str, value: Any, sub: str = "") -> None:
+    """Store ``value`` of figure ``key`` at ``size`` (under ``sub`` for nested figures) if the
+    figure was requested; ``NaN`` / inf become None."""
+    if key not in results:
+        return
+    if isinstance(value, float) and not math.isfinite(value):
+        value = None
+    target = results[key][sub] if sub else results[key]
+    target[str(size)] = None if value is None else float(value)
+
+
+def evaluate_targets(results: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each :data:`TARGETS` entry with the measured value and ``met`` (None: not measured)."""
+    out = {}
+    for key, (n, op, goal) in TARGETS.items():
+        value = results.get(key, {}).get(n) if isinstance(results.get(key), dict) else None
+        met = None
+        if value is not None:
+            met = bool(value >= goal) if op == ">=" else bool(value <= goal)
+        out[key] = {"n": n, "op": op, "target": goal, "value": value, "met": met}
+    return out
+
+
+def validate_results(results: Mapping[str, Any]) -> None:
+    """Check the documented structure of a result (as written by :func:`save_results`).
+
+    Raises:
+        ValueError: naming the first key whose structure is wrong.
+    """
+    if not isinstance(results.get("meta"), dict):
+        raise ValueError("result lacks the 'meta' dict")
+    if not isinstance(results.get("targets"), dict):
+        raise ValueError("result lacks the 'targets' dict")
+    for key, value in results.items():
+        if key in ("meta", "targets"):
+            continue
+        if key not in FIGURES:
+            raise ValueError(f"unknown figure key {key!r}; valid keys: {', '.join(FIGURES)}")
+        fig = FIGURES[key]
+        leaves = [value]
+        if fig.nested:
+            if not isinstance(value, dict) or set(value) != set(fig.nested):
+                raise ValueError(f"{key} must be a dict keyed by {fig.nested}, got {value!r}")
+            leaves = list(value.values())
+        for leaf in leaves:
+            if not isinstance(leaf, dict):
+                raise ValueError(f"{key} must map sizes to numbers, got {leaf!r}")
+            for size, v in leaf.items():
+                if not (isinstance(size, str) and size.isdigit()):
+                    raise ValueError(f"{key}: size keys must be integer strings, got {size!r}")
+                if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
+                    raise ValueError(f"{key}[{size}] must be a finite number or null, got {v!r}")
+
+
+def save_results(results: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """Validate and write ``results`` as JSON (indent 2, no NaN); returns the path."""
+    validate_results(results)
+    p = Path(path)
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
+    return p
+
+
+def load_results(path: str | os.PathLike) -> dict[str, Any]:
+    """Read and validate a JSON result written by :func:`save_results`."""
+    data = json.loads(Path(path).read_text())
+    validate_results(data)
+    return data
+
+
+# ---------------------------------------------------------------------------------- table
+def _fmt(v: float | None, scale: float) -> str:
+    if v is None:
+        return "-"
+    x = v / scale
+    if x == 0:
+        return "0"
+    if abs(x) >= 1000:
+        return f"{x:,.0f}"
+    if abs(x) >= 100:
+        return f"{x:.0f}"
+    if abs(x) >= 10:
+        return f"{x:.1f}"
+    if abs(x) >= 1:
+        return f"{x:.2f}"
+    return f"{x:.3f}"
+
+
+def format_table(results: Mapping[str, Any]) -> str:
+    """The figures of ``results`` as a text table (one row per figure / backend, one column
+    per size), preceded by the machine description and followed by the targets."""
+    rows: list[tuple[str, str, dict[str, Any]]] = []
+    for key, fig in FIGURES.items():
+        if key not in results:
+            continue
+        unit = fig.table_unit or fig.unit
+        if fig.nested:
+            for sub in fig.nested:
+                rows.append((f"{key}.{sub}", unit, results[key].get(sub, {})))
+        else:
+            rows.append((key, unit, results[key]))
+    sizes = sorted({int(s) for _, _, d in rows for s in d})
+    name_w = max([len("figure")] + [len(r[0]) for r in rows])
+    unit_w = max([len("unit")] + [len(r[1]) for r in rows])
+    head = f"{'figure':<{name_w}}  {'unit':<{unit_w}}" + "".join(f"{s:>11}" for s in sizes)
+    lines = []
+    if "meta" in results:
+        lines.append(describe_machine(results["meta"]))
+    lines += ["", "columns: N parallel envs (actor: batch; matmul: matrix side)", head]
+    lines.append("-" * len(head))
+    for name, unit, d in rows:
+        base = name.split(".")[0]
+        scale = FIGURES[base].scale
+        cells = "".join(f"{_fmt(d.get(str(s)), scale):>11}" for s in sizes)
+        lines.append(f"{name:<{name_w}}  {unit:<{unit_w}}{cells}")
+    targets = results.get("targets") or {}
+    if targets:
+        lines.append("")
+        lines.append("targets (issue 10, 2-core CPU):")
+        for key, t in targets.items():
+            status = {True: "met", False: "MISSED", None: "not measured"}[t["met"]]
+            val = "-" if t["value"] is None else f"{t['value']:.3g}"
+            lines.append(
+                f"  {key} @ N={t['n']}: {val} (target {t['op']} {t['target']:g}) -> {status}"
+            )
+    notes = results.get("meta", {}).get("notes") or []
+    if notes:
+        lines.append("")
+        lines += [f"note: {n}" for n in notes]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------- run
+@dataclasses.dataclass
+class RunContext:
+    """What the figure modules share during one run."""
+
+    cfg: BenchConfig
+    """The harness settings."""
+    train_cfg: Any
+    """The resolved ``guide.config.rl.TrainConfig`` (env, network, PPO) being measured."""
+    device: torch.device
+    """Torch device."""
+    results: dict[str, Any]
+    """Figure dicts being filled (only the requested keys)."""
+    notes: list[str]
+    """Human-readable notes (skipped figures, fallbacks) copied to ``meta["notes"]``."""
+    obs_shapes: dict[str, tuple[int, ...]] | None = None
+    """The env's observation shapes (set by the first env built)."""
+    reward_groups: tuple[str, ...] = ("sparse", "dense")
+    """The env's reward groups."""
+
+    def timing(self, fn: Callable[[], Any]) -> Timing:
+        """:func:`time_call` with this run's repeats / warm-up / device sync."""
+        c = self.cfg
+        return time_call(fn, c.repeats, c.warmup, c.min_repeat_s, device_sync(self.device))
+
+    def wants(self, family: str) -> bool:
+        """True when a requested figure belongs to ``family``."""
+        return any(FIGURES[k].family == family for k in self.results)
+
+
+def run_benchmarks(cfg: BenchConfig) -> dict[str, Any]:
+    """Measure every requested figure at every size; returns the result dict (see module doc).
+
+    Raises:
+        ConfigError: unknown figure keys in ``cfg.only``, an unknown preset, or CUDA requested
+            where it is not available.
+    """
+    from guide.bench import actor as actor_mod
+    from guide.bench import depth as depth_mod
+    from guide.bench import env as env_mod
+    from guide.bench import locomotion as loco_mod
+    from guide.bench import train as train_mod
+    from guide.bench import update as update_mod
+    from guide.config.base import override
+    from guide.config.rl import get_train_config
+
+    keys = resolve_only(cfg.only)
+    device = torch.device(cfg.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device cuda requested but torch.cuda.is_available() is False")
+    train_cfg = get_train_config(cfg.preset)
+    train_cfg = override(train_cfg, {"runner.device": str(device)})
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    started = time.perf_counter()
+    meta: dict[str, Any] = {
+        "schema": SCHEMA_VERSION,
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "preset": cfg.preset,
+        "quick": cfg.quick,
+        "sizes": list(cfg.sizes),
+        "train_sizes": list(cfg.resolved_train_sizes),
+        "actor_batches": list(cfg.actor_batches),
+        "repeats": cfg.repeats,
+        "warmup": cfg.warmup,
+        "min_repeat_s": cfg.min_repeat_s,
+        "train_iterations": cfg.train_iterations,
+        "depth_threads": cfg.depth_threads or None,
+        "rollout_steps": train_cfg.ppo.num_steps,
+        "mini_batches": train_cfg.ppo.num_mini_batches,
+        "epochs": train_cfg.ppo.num_epochs,
+        "network": to_dict(train_cfg.network),
+        "variant": train_cfg.variant,
+        "machine": machine_info(device),
+    }
+    ctx = RunContext(cfg, train_cfg, device, empty_results(keys), [])
+    memory = PeakMemory(device)
+    meta["memory_method"] = memory.method
+    meta["rss_before_mb"] = {}
+
+    env_families = [f for f in ("env", "depth", "locomotion") if ctx.wants(f)]
+    env_sizes = cfg.sizes if env_families else ()
+    train_sizes = cfg.resolved_train_sizes if ctx.wants("train") else ()
+    for n in sorted(set(env_sizes) | set(train_sizes)):
+        gc.collect()
+        meta["rss_before_mb"][str(n)] = rss_mb()
+        memory.reset()
+        env = env_mod.build_env(ctx, n)
+        if n in env_sizes:
+            for fam in env_families:
+                log.info("bench %s N=%d", fam, n)
+                {"env": env_mod, "depth": depth_mod, "locomotion": loco_mod}[fam].measure(
+                    ctx, env, n
+                )
+        if n in train_sizes:
+            log.info("bench train N=%d", n)
+            train_mod.measure(ctx, env, n)
+            put(ctx.results, "peak_memory_mb", n, memory.peak_mb())
+        del env
+    if ctx.wants("actor") or ctx.wants("update"):
+        if ctx.obs_shapes is None:
+            env_mod.build_env(ctx, 1)  # the observation shapes of this preset's env
+    if ctx.wants("actor"):
+        log.info("bench actor")
+        actor_mod.measure(ctx)
+    if ctx.wants("update"):
+        log.info("bench update")
+        update_mod.measure(ctx)
+
+    meta["machine"]["load_average_1m_end"] = _load()
+    meta["duration_s"] = round(time.perf_counter() - started, 2)
+    meta["notes"] = ctx.notes
+    out: dict[str, Any] = {"meta": meta}
+    out.update(ctx.results)
+    out["targets"] = evaluate_targets(ctx.results)
+    validate_results(out)
+    return out

@@ -1,0 +1,189 @@
+"""Tests of the benchmark harness (guide.bench, guide bench): structure, JSON, errors, timing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import guide.bench.harness as harness
+from guide.bench import (
+    FIGURES,
+    BenchConfig,
+    evaluate_targets,
+    format_table,
+    load_results,
+    run_benchmarks,
+    save_results,
+    time_call,
+    validate_results,
+)
+from guide.bench.harness import DEPTH_BACKENDS, PeakMemory
+from guide.config.base import ConfigError
+from guide.config.rl import get_train_config
+
+TINY = BenchConfig(
+    sizes=(4,),
+    actor_batches=(1, 4),
+    preset="smoke",
+    repeats=1,
+    warmup=1,
+    min_repeat_s=0.0,
+    train_iterations=1,
+    matmul_size=128,
+    threads=1,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny() -> dict:
+    return run_benchmarks(TINY)
+
+
+def _positive(x) -> bool:
+    return isinstance(x, float) and math.isfinite(x) and x > 0
+
+
+def test_tiny_run_has_every_key_with_its_structure(tiny):
+    assert set(tiny) == set(FIGURES) | {"meta", "targets"}
+    for key, fig in FIGURES.items():
+        if fig.nested:
+            assert set(tiny[key]) == set(DEPTH_BACKENDS)
+            leaves = list(tiny[key].values())
+        else:
+            leaves = [tiny[key]]
+        expected = {"batch": {"1", "4"}, "matrix side": {"128"}, "N": {"4"}}[fig.keyed_by]
+        for leaf in leaves:
+            assert set(leaf) == expected, key
+            assert all(_positive(v) for v in leaf.values()), (key, leaf)
+    validate_results(tiny)
+    meta = tiny["meta"]
+    assert meta["machine"]["torch_threads"] == 1
+    assert meta["sizes"] == [4] and meta["preset"] == "smoke"
+    assert meta["machine"]["cpu_count"] >= 1 and meta["machine"]["cpu_model"]
+
+
+def test_tiny_run_figures_are_consistent(tiny):
+    n, steps = 4, get_train_config("smoke").ppo.num_steps
+    # whole iteration: samples = T * N per iteration
+    assert tiny["train_samples_per_s"]["4"] == pytest.approx(steps * n / tiny["iteration_s"]["4"])
+    assert 0.0 < tiny["env_fraction"]["4"] < 1.0
+    # MFU = FLOPs/sample * samples/s / matmul rate
+    mfu = (
+        tiny["update_mflop_per_sample"]["4"] * 1e6 * tiny["update_samples_per_s"]["4"]
+        / (tiny["matmul_gflops"]["128"] * 1e9)
+    )  # fmt: skip
+    assert tiny["update_mfu"]["4"] == pytest.approx(mfu, rel=1e-9)
+    assert tiny["update_mfu"]["4"] < 1.5  # a real model does not beat a dense matmul
+    # the extrusion caster is the Warp reference on guide terrain (issue 10: >= 99.5 % within 1 cm)
+    assert tiny["depth_extrusion_within_1cm_pct"]["4"] >= 99.5
+    # targets are defined at N = 256, not measured here
+    assert {t["met"] for t in tiny["targets"].values()} == {None}
+
+
+def test_json_round_trip(tiny, tmp_path):
+    path = save_results(tiny, tmp_path / "sub" / "bench.json")
+    back = load_results(path)
+    assert back == tiny
+    text = format_table(back)
+    for key in FIGURES:
+        assert key in text
+    assert "targets" in text and "machine:" in text
+
+
+def test_unknown_only_key_lists_valid_keys():
+    with pytest.raises(ConfigError) as err:
+        run_benchmarks(BenchConfig(only=("env_steps_per_s", "bogus_key")))
+    msg = str(err.value)
+    assert "bogus_key" in msg
+    for key in FIGURES:
+        assert key in msg
+
+
+def test_cli_unknown_only_key(capsys):
+    from guide.cli.main import main
+
+    assert main(["bench", "--only", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "nope" in err and "env_steps_per_s" in err
+
+
+def test_cli_only_subset_writes_json(tmp_path, capsys):
+    from guide.cli.bench import main
+
+    out = tmp_path / "b.json"
+    argv = ["--only", "env_steps_per_s,locomotion_substeps_per_s", "--sizes", "4",
+            "--preset", "smoke", "--repeats", "1", "--threads", "1", "--json", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    res = load_results(out)
+    assert set(res) == {"meta", "targets", "env_steps_per_s", "locomotion_substeps_per_s"}
+    assert _positive(res["env_steps_per_s"]["4"])
+    assert "env_steps_per_s" in capsys.readouterr().out
+
+
+def test_cli_rejects_bad_sizes():
+    from guide.cli.bench import main
+
+    with pytest.raises(SystemExit):
+        main(["--sizes", "64,-1"])
+
+
+def test_time_call_median_on_a_fake_clock(monkeypatch):
+    clock = [0.0]
+    durations = iter([5.0, 1.0, 3.0, 2.0] + [1.0] * 20)  # warm-up call, then repeats
+
+    def fn():
+        clock[0] += next(durations)
+
+    monkeypatch.setattr(harness.time, "perf_counter", lambda: clock[0])
+    t = time_call(fn, repeats=3, warmup=1, min_repeat_s=0.0)
+    assert t.per_call_s == (1.0, 3.0, 2.0)
+    assert t.median_s == 2.0 and t.calls == 3 and t.spread == 3.0
+    # a repeat loops until it lasted min_repeat_s: 1 s calls, 2.5 s minimum -> 3 calls each
+    t = time_call(fn, repeats=2, warmup=0, min_repeat_s=2.5)
+    assert t.per_call_s == (1.0, 1.0) and t.calls == 6
+
+
+def test_validate_results_rejects_bad_structure(tiny):
+    base = {"meta": {}, "targets": {}}
+    validate_results({**base, "env_steps_per_s": {"64": 1.0, "256": None}})
+    bad = [
+        {**base, "env_steps_per_s": {64: 1.0}},
+        {**base, "env_steps_per_s": {"64": float("nan")}},
+        {**base, "env_steps_per_s": {"sixty": 1.0}},
+        {**base, "no_such_figure": {"64": 1.0}},
+        {**base, "depth_rays_per_s": {"warp": {"64": 1.0}}},
+        {"targets": {}, "env_steps_per_s": {"64": 1.0}},
+    ]
+    for res in bad:
+        with pytest.raises(ValueError):
+            validate_results(res)
+
+
+def test_evaluate_targets():
+    res = {"env_steps_per_s": {"256": 2500.0}, "update_mfu": {"256": 0.1}, "env_fraction": {}}
+    t = evaluate_targets(res)
+    assert t["env_steps_per_s"]["met"] is True
+    assert t["update_mfu"]["met"] is False and t["update_mfu"]["target"] == 0.30
+    assert t["env_fraction"]["met"] is None and t["env_fraction"]["op"] == "<="
+
+
+def test_bench_config_validation():
+    for kw in ({"sizes": ()}, {"sizes": (0,)}, {"repeats": 0}, {"device": "tpu"},
+               {"train_sizes": (-4,)}, {"matmul_size": 2}):  # fmt: skip
+        with pytest.raises(ConfigError):
+            BenchConfig(**kw)
+    assert BenchConfig(sizes=(8,)).resolved_train_sizes == (8,)
+    assert BenchConfig(sizes=(8,), train_sizes=(2,)).resolved_train_sizes == (2,)
+
+
+def test_peak_memory_sees_an_allocation():
+    mem = PeakMemory("cpu")
+    mem.reset()
+    before = mem.peak_mb()
+    block = np.ones(200 * 2**20 // 8)  # 200 MB, touched
+    peak = mem.peak_mb()
+    del block
+    assert peak - before >= 150 or mem.method == "cpu_ru_maxrss_lifetime"
+    assert peak >= before
