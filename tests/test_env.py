@@ -370,3 +370,19 @@ def test_depth_backends_agree_in_the_env():
     da, db = a.observations()["depth"], b.observations()["depth"]
     assert float((da - db).abs().max()) < 1e-3
     assert float(da.std()) > 0.05  # walls and floor in view, not a blank frame
+
+
+def test_sample_episodes_deterministic_and_valid():
+    from guide.envs import sample_episodes
+    from guide.envs.world import make_layout
+
+    a = sample_episodes("cluttered", 0.4, [11, 12], 3, (2.0, 5.0), seed=9)
+    b = sample_episodes("cluttered", 0.4, [11, 12], 3, (2.0, 5.0), seed=9)
+    c = sample_episodes("cluttered", 0.4, [11, 12], 3, (2.0, 5.0), seed=10)
+    assert a == b and a != c and len(a) == 6
+    assert [e.seed for e in a] == [11, 11, 11, 12, 12, 12]
+    lay = make_layout("cluttered", 0.4, 11)
+    for ep in a[:3]:
+        d = lay.geodesic_distance(ep.spawn[:2], ep.goal[:2])
+        assert 2.0 - 0.15 <= d <= 5.0 + 0.15  # sampled on the same footprint graph
+        assert lay.free_mask()[lay.xy_to_cell(ep.spawn[:2])[0], lay.xy_to_cell(ep.spawn[:2])[1]]
