@@ -113,10 +113,14 @@ class OracleController:
         path = None
         for radius in self.plan_radii:
             try:
-                path = layout.geodesic_path(start, goal, radius=radius, resolution=0.1)
-                break
+                cand = layout.geodesic_path(start, goal, radius=radius, resolution=0.1)
             except ValueError:
                 continue
+            # a start / goal inside the inflation margin joins its nearest free cell, possibly
+            # through a wall: accept only a path whose every segment is clear
+            if bool(np.all(layout.line_of_sight(cand[:-1], cand[1:]))):
+                path = cand
+                break
         if path is None:
             return np.stack([start, goal])
         # string pulling: from each kept point jump to the farthest point still in sight

@@ -111,10 +111,12 @@ def save_episode_animation(
     goal_xy: Sequence[float],
     path: str | Path,
     every: int = 2,
+    max_frames: int = 80,
 ) -> Path:
     """GIF of one episode: top-down view with the robot's heading beside its depth frame.
 
-    ``depth`` is ``(T, 30, 43)`` normalized policy input in [-0.5, 0.5].
+    ``depth`` is ``(T, 30, 43)`` normalized policy input in [-0.5, 0.5]. Every ``every``-th
+    step is drawn, at most ``max_frames`` frames.
     """
     from PIL import Image
 
@@ -125,18 +127,22 @@ def save_episode_animation(
         raise ValueError("path_xy, yaw and depth must have the same length")
     frames = []
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(8, 3.6), gridspec_kw={"width_ratios": [1, 1.2]})
+    draw_layout(ax0, layout)
+    ax0.scatter([spawn_xy[0]], [spawn_xy[1]], c="tab:green", s=60, marker="o", zorder=4)
+    ax0.scatter([goal_xy[0]], [goal_xy[1]], c="tab:red", s=120, marker="*", zorder=4)
+    (trail,) = ax0.plot([], [], color="tab:blue", lw=1.2, zorder=3)
+    (heading,) = ax0.plot([], [], color="orange", lw=2.5, zorder=5)
+    image = ax1.imshow(depth[0], cmap="viridis_r", vmin=-0.5, vmax=0.5)
+    ax1.set_title("depth input (30 x 43)", fontsize=9)
+    ax1.axis("off")
+    fig.tight_layout()
+    every = max(every, len(path_xy) // max_frames + 1)
     for k in range(0, len(path_xy), every):
-        ax0.clear()
-        ax1.clear()
-        draw_layout(ax0, layout)
-        draw_trajectory(ax0, path_xy[: k + 1], dt, spawn_xy, goal_xy)
         x, y = path_xy[k]
-        ax0.arrow(x, y, 0.5 * np.cos(yaw[k]), 0.5 * np.sin(yaw[k]), width=0.05, color="orange")
+        trail.set_data(path_xy[: k + 1, 0], path_xy[: k + 1, 1])
+        heading.set_data([x, x + 0.6 * np.cos(yaw[k])], [y, y + 0.6 * np.sin(yaw[k])])
+        image.set_data(depth[k])
         ax0.set_title(f"t = {k * dt:.1f} s", fontsize=9)
-        ax1.imshow(depth[k], cmap="viridis_r", vmin=-0.5, vmax=0.5)
-        ax1.set_title("depth input (30 x 43)", fontsize=9)
-        ax1.axis("off")
-        fig.tight_layout()
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=70)
         buf.seek(0)
