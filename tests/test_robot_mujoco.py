@@ -171,3 +171,36 @@ def test_bad_input_raises():
         b.reset(torch.tensor([5]), torch.zeros(1, 3))
     with pytest.raises(ValueError, match="boxes"):
         build_model(MujocoConfig(), np.zeros((2, 5)))
+
+
+def test_each_env_runs_on_its_own_tile_and_follows_env_tile_on_reset():
+    # tile 0: a wall across x = 1.0; tile 1: its only box far away
+    boxes = np.array([[1.0, -2.0, 1.1, 2.0, 0.0, 1.5], [-6.0, -6.0, -5.9, -5.9, 0.0, 1.5]])
+    world = types.SimpleNamespace(
+        boxes_w=boxes.astype(np.float32), box_tile=np.array([0, 1]), num_tiles=2
+    )
+    collision = types.SimpleNamespace(env_tile=torch.tensor([0, 1]))
+    b = MujocoLocomotion(None, 2, "cpu", seed=0, collision=collision, world=world)
+    cmd = torch.tensor([[0.6, 0.0, 0.0]] * 2)
+    out = _run(b, cmd.expand(40, 2, 3))
+    hit = torch.stack([s.collided for s in out]).any(0)
+    assert bool(hit[0]) and not bool(hit[1])
+    assert float(out[-1].base_pos_w[1, 0]) > 1.5  # env 1 walked through where tile 0 has a wall
+    collision.env_tile = torch.tensor([0, 0])  # the curriculum moves env 1 onto tile 0
+    b.reset(torch.tensor([1]), torch.zeros(1, 3))
+    out = _run(b, cmd.expand(40, 2, 3))
+    assert bool(torch.stack([s.collided for s in out])[:, 1].any())
+    assert float(torch.stack([s.base_pos_w[1, 0] for s in out]).max()) < 0.8
+
+
+def test_make_env_with_the_mujoco_backend():
+    from guide.envs import make_env
+
+    env = make_env("smoke", num_envs=2, seed=0, locomotion_backend="mujoco")
+    assert isinstance(env.locomotion, MujocoLocomotion)
+    obs = env.reset()
+    for _ in range(3):
+        obs, rewards, terminated, truncated, extras = env.step(torch.tensor([[0.4, 0, 0.2]] * 2))
+    assert obs["prop_high"].shape == (2, 20, 46)
+    assert torch.isfinite(obs["prop_high"]).all() and torch.isfinite(rewards["dense"]).all()
+    torch.testing.assert_close(obs["prop_high"][:, -1], obs["prop_low"][:, -1])

@@ -20,7 +20,7 @@ class MujocoConfig:
     # --- physics -------------------------------------------------------------------------
     control_dt: float = 0.005
     """Proprio sampling / PD set-point period [s] (200 Hz); one policy step = 20 of these."""
-    physics_substeps: int = 2
+    physics_substeps: int = 1
     """MuJoCo steps per 200 Hz tick; the physics timestep is ``control_dt / physics_substeps``."""
     controller_decimation: int = 4
     """200 Hz ticks per low-level controller update (4 -> the controller runs at 50 Hz)."""
