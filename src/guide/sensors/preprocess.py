@@ -81,7 +81,11 @@ def preprocess_depth(depth_m: Any, cfg: CameraConfig, noise: Any = None) -> Any:
             x = np.where(x > 0, x, np.float32(far)).astype(np.float32, copy=False)
     if noise is not None:
         x = noise(x, far=far)
-    x = x.clamp(near, far) if torch_in else np.clip(x, np.float32(near), np.float32(far))
+    # x is a fresh array here (where / noise made it), so clipping in place is safe.
+    if torch_in:
+        x.clamp_(near, far)
+    else:
+        np.clip(x, np.float32(near), np.float32(far), out=x)
     if full:
         r0 = k * (cfg.height - cfg.crop_height) // 2
         c0 = k * (cfg.width - cfg.crop_width) // 2
@@ -97,7 +101,7 @@ def preprocess_depth(depth_m: Any, cfg: CameraConfig, noise: Any = None) -> Any:
         x = x.reshape(*lead, cfg.out_height, kp, cfg.out_width, kp).mean(
             axis=(-3, -1), dtype=np.float32
         )
-    x = (x - np.float32(near)) / np.float32(far - near) - np.float32(0.5)
     if torch_in:
-        return x.clamp(-0.5, 0.5)
+        return x.sub_(near).div_(far - near).sub_(0.5).clamp_(-0.5, 0.5)
+    x = (x - np.float32(near)) / np.float32(far - near) - np.float32(0.5)
     return np.clip(x, np.float32(-0.5), np.float32(0.5)).astype(np.float32, copy=False)
