@@ -40,6 +40,8 @@ class GaitConfig:
     """Peak foot clearance of a swing [m] above the floor contact height."""
     raibert_gain: float = 0.06
     """Raibert feedback gain on (measured - desired) planar velocity [s]."""
+    reference_tau: float = 0.05
+    """Time constant of the low-pass on the desired velocity used by the Raibert feedback [s]."""
     activity_ramp: float = 0.25
     """Time to go from standing to full stepping or back [s]."""
     move_cmd_threshold: float = 0.05
@@ -56,9 +58,13 @@ class GaitConfig:
             raise ConfigError(
                 f"GaitConfig needs 0 < freq_base <= freq_max, got {self.freq_base}, {self.freq_max}"
             )
-        if self.swing_height < 0 or self.activity_ramp <= 0 or self.max_reach <= 0:
+        if (
+            self.swing_height < 0
+            or min(self.activity_ramp, self.max_reach, self.reference_tau) <= 0
+        ):
             raise ConfigError(
-                "GaitConfig.swing_height must be >= 0 and activity_ramp, max_reach > 0"
+                "GaitConfig.swing_height must be >= 0 and activity_ramp, max_reach, "
+                "reference_tau > 0"
             )
 
 
@@ -98,7 +104,7 @@ class LocomotionConfig:
     """Roll oscillation at the stepping frequency while trotting [rad]."""
     pitch_amplitude: float = 0.015
     """Pitch oscillation at twice the stepping frequency while trotting [rad]."""
-    height_amplitude: float = 0.006
+    height_amplitude: float = 0.004
     """Base height oscillation at twice the stepping frequency while trotting [m]."""
     pitch_per_acc: float = 0.01
     """Nose-up pitch per m/s^2 of forward acceleration [rad / (m/s^2)]."""

@@ -12,8 +12,9 @@ Model. A gait phase ``phi`` in [0, 1) advances at ``f = freq_base + freq_per_spe
 freq_per_yaw_rate |wz|`` (clipped to ``freq_max``). Leg ``i`` has phase ``psi_i = phi + offset_i``
 (trot: FL and HR at 0, FR and HL at 0.5); it is in stance while ``psi_i < duty``. A stance foot
 stays at its world anchor. A swing foot moves from its lift-off anchor towards the Raibert target
-``hip(t_td) + R(wz T_st / 2) p_nom + v T_st / 2 + k (v - v_cmd)`` (``t_td`` the predicted
-touch-down time, ``T_st`` the stance duration) along a cycloid in xy with a
+``hip(t_td) + R(wz T_st / 2) p_nom + v T_st / 2 + k (v - v_ref)`` (``t_td`` the predicted
+touch-down time, ``T_st`` the stance duration, ``v_ref`` the desired velocity low-passed with
+``reference_tau`` so that command steps move targets smoothly) along a cycloid in xy with a
 ``(1 - cos 2 pi s) / 2`` height profile, lands on the target, which becomes its new anchor. An
 activity level in [0, 1] ramps the swing height to 0 when the robot is commanded to stand, so a
 standing robot keeps all four feet down (contacts all True).
@@ -44,16 +45,22 @@ class GaitState:
     point [m]."""
     activity: torch.Tensor
     """``(N,)`` stepping activity in [0, 1] (0 = standing, 1 = full swing height)."""
+    reference: torch.Tensor
+    """``(N, 2)`` low-passed desired planar velocity (heading frame) [m/s] that the Raibert
+    feedback compares the measured velocity with."""
 
     def index(self, ids: torch.Tensor) -> GaitState:
         """The state of envs ``ids (M,)``."""
-        return GaitState(self.phase[ids], self.anchor_w[ids], self.activity[ids])
+        return GaitState(
+            self.phase[ids], self.anchor_w[ids], self.activity[ids], self.reference[ids]
+        )
 
     def assign(self, ids: torch.Tensor, other: GaitState) -> None:
         """Overwrite envs ``ids (M,)`` in place with ``other`` (M envs)."""
         self.phase[ids] = other.phase
         self.anchor_w[ids] = other.anchor_w
         self.activity[ids] = other.activity
+        self.reference[ids] = other.reference
 
 
 @dataclasses.dataclass
@@ -111,7 +118,8 @@ class TrotGait:
         m = pose_w.shape[0]
         anchor = pose_w[:, None, :2] + _rotate(self.nominal_xy_b[None], pose_w[:, 2:3])
         ph = torch.zeros(m, device=self.device, dtype=self.dtype) if phase is None else phase
-        return GaitState(ph.to(self.dtype), anchor, torch.zeros_like(ph, dtype=self.dtype))
+        ph = ph.to(self.dtype)
+        return GaitState(ph, anchor, torch.zeros_like(ph), torch.zeros_like(anchor[:, 0]))
 
     def frequency(self, twist: torch.Tensor) -> torch.Tensor:
         """Stepping frequency [Hz] for heading-frame twists ``(..., 3)``; shape ``(...)``."""
@@ -184,7 +192,11 @@ class TrotGait:
         v_h = twist[..., :2]  # (N, K, 2)
         wz = twist[..., 2]
         nominal = _rotate(self.nominal_xy_b, (wz * t_stance / 2)[..., None])  # (N, K, 4, 2)
-        offset = v_h * (t_stance / 2)[..., None] + c.raibert_gain * (v_h - cmd[:, None, :2])
+        # desired velocity low-passed (tau = reference_tau): a command step moves the targets
+        # smoothly instead of making swing feet jump
+        rho = torch.exp(-steps * (dt / c.reference_tau))[None, :, None]  # (1, K, 1)
+        ref = cmd[:, None, :2] + (state.reference[:, None] - cmd[:, None, :2]) * rho
+        offset = v_h * (t_stance / 2)[..., None] + c.raibert_gain * (v_h - ref)
         offset = _clip_norm(offset, c.max_reach)
         yaw_td = yaw[..., None] + wz[..., None] * t_rem  # (N, K, 4)
         drift = _rotate(v_h, yaw)[:, :, None, :] * t_rem[..., None]  # (N, K, 4, 2)
@@ -200,7 +212,9 @@ class TrotGait:
         foot_w = torch.cat([foot_xy, (lite3.FOOT_RADIUS + lift)[..., None]], dim=-1)
         contacts = stance | (c.swing_height * act[..., None] < 0.005)
         new_anchor = torch.where((any_td & stance[:, -1])[..., None], landing, state.anchor_w)
-        new_state = GaitState(torch.remainder(phase_u[:, -1], 1.0), new_anchor, act[:, -1])
+        new_state = GaitState(
+            torch.remainder(phase_u[:, -1], 1.0), new_anchor, act[:, -1], ref[:, -1]
+        )
         plan = GaitPlan(
             foot_w=foot_w,
             contacts=contacts,
