@@ -58,7 +58,8 @@ class RouteFollower:
         self.routes, self.lengths = padded, lengths
 
     def __call__(self) -> torch.Tensor:
-        """``(N, 3)`` raw twist commands for the current base states."""
+        """``(N, 3)`` raw twist commands for the current base states, within each env's
+        ``a_max``. Call :meth:`replan` for the envs that were reset."""
         env = self.env
         xy = env.world.to_tile(env.tile, env.base_pos_w[:, :2])
         yaw = env.base_yaw
@@ -82,7 +83,8 @@ class RouteFollower:
         vx = torch.where(at_goal, 1.5 * gx, vx)
         vy = torch.where(at_goal, 1.5 * gy, torch.zeros_like(vx))
         wz = torch.where(at_goal, 1.5 * heading_err, wz)
-        return torch.stack([vx, vy, wz], dim=-1)
+        action = torch.stack([vx, vy, wz], dim=-1)
+        return torch.maximum(torch.minimum(action, env.a_max), -env.a_max)  # no overspeed
 
 
 def random_actions(n: int, generator: torch.Generator, scale: float = 1.0) -> torch.Tensor:
