@@ -101,19 +101,15 @@ class ProprioEncoder(nn.Module):
         d = cfg.prop_dim
         self.high_enc = mlp(frame_dim, (d,), d)
         self.high_pos = nn.Parameter(torch.zeros(n_high, d))
-        self.high_blocks = nn.Sequential(
-            *[
-                AttentionBlock(d, cfg.prop_heads, cfg.ffn_mult, last_only=i == cfg.high_layers - 1)
-                for i in range(cfg.high_layers)
-            ]
+        self.high_blocks = nn.ModuleList(
+            AttentionBlock(d, cfg.prop_heads, cfg.ffn_mult, last_only=i == cfg.high_layers - 1)
+            for i in range(cfg.high_layers)
         )
         self.low_enc = mlp(frame_dim + 3, (d,), d)
         self.joint_pos = nn.Parameter(torch.zeros(n_low + 1, d))
-        self.joint_blocks = nn.Sequential(
-            *[
-                AttentionBlock(d, cfg.prop_heads, cfg.ffn_mult, last_only=i == cfg.joint_layers - 1)
-                for i in range(cfg.joint_layers)
-            ]
+        self.joint_blocks = nn.ModuleList(
+            AttentionBlock(d, cfg.prop_heads, cfg.ffn_mult, last_only=i == cfg.joint_layers - 1)
+            for i in range(cfg.joint_layers)
         )
         nn.init.normal_(self.high_pos, std=0.02)
         nn.init.normal_(self.joint_pos, std=0.02)
@@ -122,31 +118,46 @@ class ProprioEncoder(nn.Module):
         self, prop_low: torch.Tensor, prop_high: torch.Tensor, goal0: torch.Tensor
     ) -> torch.Tensor:
         """prop_low (B, 10, P), prop_high (B, M, P) (already subsampled), goal0 (B, 3) -> (B, D)."""
-        z_h = self.high_blocks(self.high_enc(prop_high) + self.high_pos)  # (B, 1, D)
+        x = self.high_enc(prop_high) + self.high_pos
+        # the newest frame's token, computed apart (1/M extra work) so that no block slices x
+        last = self.high_enc(prop_high[:, -1:]) + self.high_pos[-1:]
+        for i, blk in enumerate(self.high_blocks):
+            x = blk(x, last if i == 0 else None)
+        z_h = x  # (B, 1, D)
         g = goal0[:, None, :].expand(-1, prop_low.shape[1], -1)
         low = self.low_enc(torch.cat([prop_low, g], -1))  # (B, 10, D)
         tokens = torch.cat([low, z_h], 1) + self.joint_pos
-        return self.joint_blocks(tokens)[:, 0]
+        last = z_h + self.joint_pos[-1:]
+        for i, blk in enumerate(self.joint_blocks):
+            tokens = blk(tokens, last if i == 0 else None)
+        return tokens[:, 0]
 
 
 class DepthCNN(nn.Module):
-    """Shared per-frame depth encoder: (N, H, W) in [-0.5, 0.5] -> (N, Dd)."""
+    """Shared per-frame depth encoder: (N, H, W) in [-0.5, 0.5] -> (N, Dd).
+
+    Stride-2 convolutions with ReLU (cheaper than ELU on the large early feature maps), then a
+    linear layer with ELU.
+    """
 
     def __init__(self, cfg: NetworkConfig, hw: tuple[int, int]) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         c = 1
         for ch, k in zip(cfg.depth_channels, cfg.depth_kernels):
-            layers += [nn.Conv2d(c, ch, k, stride=2, padding=k // 2), nn.ELU()]
+            layers += [nn.Conv2d(c, ch, k, stride=2, padding=k // 2), nn.ReLU(inplace=True)]
             c = ch
         self.conv = nn.Sequential(*layers)
         with torch.no_grad():
             flat = self.conv(torch.zeros(1, 1, *hw)).numel()
         self.fc = nn.Sequential(nn.Linear(flat, cfg.depth_dim), nn.ELU())
+        # channels-last (NHWC) convolutions run ~2x faster forward+backward on CPU (oneDNN)
+        self.conv.to(memory_format=torch.channels_last)
 
     def forward(self, depth: torch.Tensor) -> torch.Tensor:
         """depth: (N, H, W) -> (N, Dd)."""
-        return self.fc(self.conv(depth.unsqueeze(1)).flatten(1))
+        x = depth.unsqueeze(1).contiguous(memory_format=torch.channels_last)
+        return self.fc(self.conv(x).flatten(1))
 
 
 class MultiCritic(nn.Module):
@@ -163,17 +174,19 @@ class MultiCritic(nn.Module):
         g = groups
         cin, hh, ww = map_shape
         self.map_in = cin
+        # the G critics read the same maps: their first (patchify) layers are one conv with
+        # G x c0 output channels, the later layers grouped convs (no weight sharing anywhere)
         layers: list[nn.Module] = [
-            nn.Conv2d(cin * g, cfg.map_channels[0] * g, cfg.map_stride, cfg.map_stride, groups=g),
-            nn.ELU(),
+            nn.Conv2d(cin, cfg.map_channels[0] * g, cfg.map_stride, cfg.map_stride),
+            nn.ReLU(inplace=True),
         ]
         c = cfg.map_channels[0]
         for ch in cfg.map_channels[1:]:
-            layers += [nn.Conv2d(c * g, ch * g, 3, 2, 1, groups=g), nn.ELU()]
+            layers += [nn.Conv2d(c * g, ch * g, 3, 2, 1, groups=g), nn.ReLU(inplace=True)]
             c = ch
-        self.map_conv = nn.Sequential(*layers)
+        self.map_conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         with torch.no_grad():
-            flat = self.map_conv(torch.zeros(1, cin * g, hh, ww)).numel() // g
+            flat = self.map_conv(torch.zeros(1, cin, hh, ww)).numel() // g
         self.map_fc = GroupedLinear(g, flat, cfg.map_dim)
         self.vec = GroupedMLP(g, vec_dim, (cfg.critic_vec_dim,), cfg.critic_vec_dim, out_act=True)
         self.head = GroupedMLP(g, cfg.critic_vec_dim + cfg.map_dim, cfg.critic_hidden, 1, False)
@@ -181,8 +194,7 @@ class MultiCritic(nn.Module):
     def forward(self, critic_vec: torch.Tensor, critic_maps: torch.Tensor) -> torch.Tensor:
         n = critic_vec.shape[0]
         g = self.groups
-        maps = critic_maps if g == 1 else critic_maps.repeat(1, g, 1, 1)
-        m = self.map_conv(maps)  # (N, G*c, h, w)
+        m = self.map_conv(critic_maps)  # (N, G*c, h, w), channels-last
         m = m.reshape(n, g, -1).transpose(0, 1)  # (G, N, c*h*w)
         m = F.elu(self.map_fc(m))
         v = self.vec(critic_vec.unsqueeze(0).expand(g, -1, -1))

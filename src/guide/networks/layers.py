@@ -47,23 +47,31 @@ class AttentionBlock(nn.Module):
             nn.Linear(dim, ffn_mult * dim), nn.GELU(), nn.Linear(ffn_mult * dim, dim)
         )
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (B, L, dim) -> (B, L, dim), or (B, 1, dim) (the last token) if ``last_only``."""
+    def forward(self, x: torch.Tensor, x_last: torch.Tensor | None = None) -> torch.Tensor:
+        """x: (B, L, dim) -> (B, L, dim), or (B, 1, dim) (the last token) if ``last_only``.
+
+        ``x_last`` (B, 1, dim), optional, must equal ``x[:, -1:]``: passing it (computed
+        separately by the caller) spares the backward pass the zero-filled gradient of a slice.
+        """
         b, n, d = x.shape
         h, dh = self.heads, d // self.heads
         y = self.norm1(x)
         if self.last_only:
+            if x_last is None:
+                x_last = x[:, -1:]
             w_q, w_kv = self.qkv.weight.split([d, 2 * d], 0)
             b_q, b_kv = self.qkv.bias.split([d, 2 * d], 0)
-            q = F.linear(y[:, -1:], w_q, b_q).view(b, 1, h, dh).transpose(1, 2)
-            kv = F.linear(y, w_kv, b_kv).view(b, n, 2, h, dh).permute(2, 0, 3, 1, 4)
-            k, v = kv[0], kv[1]
-            x = x[:, -1:]
+            q = F.linear(self.norm1(x_last), w_q, b_q)
+            k, v = F.linear(y, w_kv, b_kv).split(d, -1)
+            x = x_last
             nq = 1
         else:
-            qkv = self.qkv(y).view(b, n, 3, h, dh).permute(2, 0, 3, 1, 4)
-            q, k, v = qkv[0], qkv[1], qkv[2]
+            q, k, v = self.qkv(y).split(d, -1)
             nq = n
+        # split + view + transpose are views (their backward is one cat, not zero-fill + copy)
+        q = q.view(b, nq, h, dh).transpose(1, 2)
+        k = k.view(b, n, h, dh).transpose(1, 2)
+        v = v.view(b, n, h, dh).transpose(1, 2)
         a = F.scaled_dot_product_attention(q, k, v)  # (B, h, nq, dh)
         x = x + self.proj(a.transpose(1, 2).reshape(b, nq, d))
         return x + self.ffn(self.norm2(x))
@@ -92,8 +100,10 @@ class CrossAttention(nn.Module):
         h, dh = self.heads, d // self.heads
         x = self.q_in(query)  # (B, d)
         q = self.q(x).view(b, 1, h, dh).transpose(1, 2)
-        kv = self.kv(self.norm_kv(tokens)).view(b, n, 2, h, dh).permute(2, 0, 3, 1, 4)
-        a = F.scaled_dot_product_attention(q, kv[0], kv[1])  # (B, h, 1, dh)
+        k, v = self.kv(self.norm_kv(tokens)).split(d, -1)
+        k = k.view(b, n, h, dh).transpose(1, 2)
+        v = v.view(b, n, h, dh).transpose(1, 2)
+        a = F.scaled_dot_product_attention(q, k, v)  # (B, h, 1, dh)
         x = x + self.proj(a.reshape(b, d))
         return x + self.ffn(self.norm2(x))
 
