@@ -171,3 +171,13 @@ def test_noise_errors():
         DepthNoiseConfig(dropout_min_frac=0.5, dropout_max_frac=0.2)
     with pytest.raises(ConfigError, match="quant_step"):
         DepthNoiseConfig(quant_step=0.0)
+
+
+def test_noise_accepts_numpy_like_torch():
+    d = torch.rand(4, 60, 86, generator=gen(3)) * 4 + 0.5
+    a = DepthNoise(DepthNoiseConfig(), 4, seed=21)(d)
+    b = DepthNoise(DepthNoiseConfig(), 4, seed=21)(d.numpy())
+    assert isinstance(b, np.ndarray) and np.array_equal(a.numpy(), b)
+    pa = preprocess_depth(d, CFG, DepthNoise(DepthNoiseConfig(), 4, seed=21))
+    pb = preprocess_depth(d.numpy(), CFG, DepthNoise(DepthNoiseConfig(), 4, seed=21))
+    assert np.allclose(pa.numpy(), pb, atol=1e-6)

@@ -66,7 +66,7 @@ def _dropout_rect_kernel(
 
 @wp.kernel(enable_backward=False)
 def _noise_kernel(
-    depth: wp.array2d(dtype=float),
+    depth: wp.array(dtype=float),
     env_seed: wp.array(dtype=wp.int32),
     counter: wp.array(dtype=wp.int32),
     rects: wp.array2d(dtype=wp.vec4i),
@@ -80,7 +80,7 @@ def _noise_kernel(
     step: float,
     far: float,
     gauss_table: wp.array(dtype=float),
-    out: wp.array2d(dtype=float),
+    out: wp.array(dtype=float),
 ):
     # One thread per image row: the frame key and the row's dropout spans are computed once;
     # each 32-bit hash gives two Gaussian draws (16 bits each) from a quantile table.
@@ -89,11 +89,11 @@ def _noise_kernel(
     i = tid - k * height
     n = env0 + k
     st = wp.rand_init(_frame_key(env_seed[n], counter[n]), i)
-    row = i * width
+    row = (n * height + i) * width
     inv_step = 1.0 / step
     bits = wp.int32(0)
     for j in range(width):
-        d = depth[n, row + j]
+        d = depth[row + j]
         if do_gauss != 0:
             # Draw for every pixel (valid or not) so a pixel's noise does not depend on others.
             idx = wp.int32(0)
@@ -106,7 +106,7 @@ def _noise_kernel(
                 d = d + sigma * gauss_table[idx]
         if do_quant != 0:
             d = wp.floor(d * inv_step + 0.5) * step
-        out[n, row + j] = d
+        out[row + j] = d
     if do_drop != 0:
         # Dropout comes before quantization: dropped pixels read quantize(far).
         dropped = far
@@ -116,7 +116,7 @@ def _noise_kernel(
             q = rects[n, r]
             if i >= q[0] and i < q[2]:
                 for j in range(q[1], q[3]):
-                    out[n, row + j] = dropped
+                    out[row + j] = dropped
 
 
 GAUSS_TABLE_BITS = 16
@@ -237,7 +237,7 @@ class DepthNoise:
         do_d = "dropout" in want and c.dropout and c.dropout_regions > 0 and c.dropout_prob > 0
         do_q = "quantize" in want and c.quantize
         n, h, w = x.shape
-        x = x.to(device=self.device, dtype=torch.float32).contiguous().reshape(n, h * w)
+        x = x.to(device=self.device, dtype=torch.float32).contiguous().reshape(-1)
         out = torch.empty_like(x)
         rects = (
             self.dropout_rects(h, w)
