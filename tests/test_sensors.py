@@ -206,3 +206,23 @@ def test_as_scene_accepts_world_like_objects():
 
     s = as_scene(LayoutLike())
     assert s.num_tiles == 1 and len(s.boxes_w) == 1
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_base_pitch_adds_to_camera_pitch(backend):
+    """A base pitched 10 deg nose-down with a 15 deg camera sees what an upright base with a
+    25 deg camera sees (mount at the base origin, so only the rotation composes)."""
+    boxes = np.array([[1.5, -1.0, 1.7, 1.0, 0, 1.5], [2.5, 0.5, 2.9, 0.9, 0, 0.3]], np.float32)
+    scene = big_floor_scene(boxes)
+    a = math.radians(10)
+    pitch = torch.tensor([[[math.cos(a), 0, math.sin(a)], [0, 1, 0],
+                           [-math.sin(a), 0, math.cos(a)]]], dtype=torch.float32)  # fmt: skip
+    pos = torch.tensor([[0.0, 0.0, 0.4]])
+    tiles = torch.zeros(1, dtype=torch.long)
+    c15 = CameraConfig(pos_b=(0.0, 0.0, 0.0), pitch_deg=15.0)
+    c25 = CameraConfig(pos_b=(0.0, 0.0, 0.0), pitch_deg=25.0)
+    d1 = DepthRenderer(c15, scene, backend=backend).render(pos, pitch, tiles)
+    d2 = DepthRenderer(c25, scene, backend=backend).render(pos, torch.eye(3)[None], tiles)
+    assert (d1 - d2).abs().max() < 1e-3
+    d3 = DepthRenderer(c15, scene, backend=backend).render(pos, torch.eye(3)[None], tiles)
+    assert (d1 - d3).abs().max() > 0.1
