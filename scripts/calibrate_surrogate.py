@@ -11,6 +11,11 @@ rate (10 Hz). Reported per backend and axis:
 * ``yaw_drift``: mean yaw rate under the pure vx step [rad/s];
 * ``side_slip``: mean lateral speed under the pure vx step [m/s].
 
+Then 20 s of smooth random commands within the env's limits (1.2 m/s, 0.6 m/s, 0.8 rad/s) on 4
+envs: mean |1 s-average twist - 1 s-average command| per axis (``tracking``). Last, the joint
+stream while trotting at 0.6 m/s: mean and std of q and std of dq per joint type (HipX, HipY,
+Knee) over all legs (``joints``), and the gyro / gravity std.
+
 The proposal widens the surrogate's randomization (lag_tau, gain_error, bias, twist noise) so the
 MuJoCo figures fall inside. Run::
 
@@ -74,6 +79,50 @@ def responses(backend) -> dict[str, dict[str, float]]:
     return out
 
 
+def tracking(backend, seconds: float = 20.0, n: int = 4) -> list[float]:
+    """Mean |1 s-average twist - 1 s-average command| per axis under smooth random commands."""
+    gen = torch.Generator().manual_seed(11)
+    lim = torch.tensor([1.2, 0.6, 0.8])
+    steps = int(round(seconds / DT))
+    c, tgt, t, tw, cm = torch.zeros(n, 3), torch.zeros(n, 3), torch.zeros(n), [], []
+    for k in range(steps):
+        if k % 20 == 0:
+            tgt = (2 * torch.rand(n, 3, generator=gen) - 1) * lim
+        c = c + (tgt - c) * DT / 0.5
+        tw.append(_twist(backend.step(c, t)))
+        cm.append(c.clone())
+        t = t + DT
+    tw_w = torch.stack(tw)[20:].reshape(-1, 10, n, 3).mean(1)
+    cm_w = torch.stack(cm)[20:].reshape(-1, 10, n, 3).mean(1)
+    return [round(float(x), 4) for x in (tw_w - cm_w).abs().mean(dim=(0, 1))]
+
+
+def joint_stats(backend, n: int = 2) -> dict[str, list[float]]:
+    """Frame statistics while trotting at 0.6 m/s (after 2 s), per joint type / axis."""
+    from guide.robot.backend import PROPRIO_SLICES as SL
+
+    cmd, t, frames = torch.tensor([[0.6, 0.0, 0.0]] * n), torch.zeros(n), []
+    for k in range(50):
+        f = backend.step(cmd, t).frames
+        if k >= 20:
+            frames.append(f)
+        t = t + DT
+    f = torch.cat(frames, dim=1)  # (n, T, 46)
+    q = f[..., SL["q"]].reshape(n, -1, 4, 3)
+    dq = f[..., SL["dq"]].reshape(n, -1, 4, 3)
+
+    def r(x: torch.Tensor) -> list[float]:
+        return [round(float(v), 3) for v in x]
+
+    return {
+        "q_mean": r(q.mean(dim=(0, 1, 2))),
+        "q_std": r(q.std(dim=1).mean(dim=(0, 1))),
+        "dq_std": r(dq.std(dim=1).mean(dim=(0, 1))),
+        "gyro_std": r(f[..., SL["ang_vel_b"]].std(dim=1).mean(0)),
+        "gravity_std": r(f[..., SL["gravity_b"]].std(dim=1).mean(0)),
+    }
+
+
 def propose(mj: dict, sur_cfg: LocomotionConfig) -> dict[str, object]:
     t63 = [v["t63"] for v in mj.values()]
     gains = [v["gain"] for v in mj.values()]
@@ -102,6 +151,18 @@ def main() -> None:
     sur = SurrogateLocomotion(sur_cfg.noiseless(), n, "cpu", 0, None)
     sur.reset(torch.arange(n), torch.zeros(n, 3))
     res = {"surrogate": responses(sur), "mujoco": responses(MujocoLocomotion(None, n, "cpu", 0))}
+    sur4 = SurrogateLocomotion(sur_cfg, 4, "cpu", 0, None)  # randomized, as in training
+    sur4.reset(torch.arange(4), torch.zeros(4, 3))
+    res["tracking"] = {
+        "surrogate": tracking(sur4),
+        "mujoco": tracking(MujocoLocomotion(None, 4, "cpu", 0)),
+    }
+    sur2 = SurrogateLocomotion(sur_cfg, 2, "cpu", 0, None)
+    sur2.reset(torch.arange(2), torch.zeros(2, 3))
+    res["joints"] = {
+        "surrogate": joint_stats(sur2),
+        "mujoco": joint_stats(MujocoLocomotion(None, 2, "cpu", 0)),
+    }
     res["proposal"] = propose(res["mujoco"], sur_cfg)
     res["surrogate_defaults"] = {k: getattr(sur_cfg, k) for k in res["proposal"]}
     hdr = "| step | backend | t63 [s] | gain | err | noise | yaw drift [rad/s] | side slip [m/s] |"
@@ -114,6 +175,12 @@ def main() -> None:
                 f"| {key} | {b} | {v['t63']:.3f} | {v['gain']:.3f} | {v['err']:.3f} | "
                 f"{v['noise']:.3f} | {v['yaw_drift']:.3f} | {v['side_slip']:.3f} |"
             )
+    print("\nrandom smooth commands, mean |1 s-avg twist - cmd| [vx, vy, wz]:")
+    for b, v in res["tracking"].items():
+        print(f"  {b}: {v}")
+    print("\ntrotting at 0.6 m/s: per joint type (HipX, HipY, Knee) / axis (x, y, z)")
+    for b, v in res["joints"].items():
+        print(f"  {b}: " + "  ".join(f"{k} {x}" for k, x in v.items()))
     print("\nproposed LocomotionConfig (surrogate) fields:")
     for k, v in res["proposal"].items():
         print(f"  {k}: {res['surrogate_defaults'][k]} -> {v}")
