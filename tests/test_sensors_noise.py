@@ -181,3 +181,20 @@ def test_noise_accepts_numpy_like_torch():
     pa = preprocess_depth(d, CFG, DepthNoise(DepthNoiseConfig(), 4, seed=21))
     pb = preprocess_depth(d.numpy(), CFG, DepthNoise(DepthNoiseConfig(), 4, seed=21))
     assert np.allclose(pa.numpy(), pb, atol=1e-6)
+
+
+def test_preprocess_imports_without_torch_or_warp():
+    """The onboard runner has numpy only: the shared function must import without torch."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['torch'] = None; sys.modules['warp'] = None\n"
+        "import numpy as np\n"
+        "from guide.sensors.preprocess import preprocess_depth\n"
+        "from guide.config.sensors import CameraConfig\n"
+        "print(preprocess_depth(np.full((480, 848), 2.55, np.float32), CameraConfig()).max())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert abs(float(out.stdout.strip())) < 1e-6
