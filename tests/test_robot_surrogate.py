@@ -9,6 +9,7 @@ import torch
 
 from guide.config.robot import LocomotionConfig
 from guide.robot import kinematics as K
+from guide.robot import lite3
 from guide.robot.backend import PROPRIO_SLICES, LocomotionBackend, LocomotionStep
 from guide.robot.collision import CollisionMap
 from guide.robot.surrogate import SurrogateLocomotion
@@ -283,3 +284,36 @@ def test_egomotion_recoverable_but_position_not_leaked():
     assert float(r2_vel[0]) > float(r2_cmd[0]) + 0.1
     r2_pos = _ridge_r2(flat(x[tr]), flat(p[tr]), flat(x[te]), flat(p[te]))
     assert torch.all(r2_pos < 0.2), r2_pos
+
+
+def test_standing_torques_hold_the_weight():
+    """Standing still: each foot carries m g / 4, so tau = -J(q)^T (0, 0, m g / 4) per leg."""
+    loco = SurrogateLocomotion(NOISELESS, 2, "cpu", 0)
+    out = _run(loco, torch.zeros(2, 3), 3)[-1]
+    q = K.default_joint_pos(dtype=torch.float64)
+    jac = K.foot_jacobian_b(q)  # (4, 3, 3)
+    force = torch.tensor([0.0, 0.0, lite3.TOTAL_MASS * lite3.GRAVITY / 4], dtype=torch.float64)
+    expected = -(jac * force[None, :, None]).sum(-2).reshape(12)
+    torch.testing.assert_close(out.torques, expected.float().expand(2, 12), atol=2e-3, rtol=0)
+    # PD targets sit below the standing pose by tau / kp (the load's tracking error)
+    qt = out.frames[:, -1, S["q_target_prev"]]
+    torch.testing.assert_close(
+        qt, (q + expected / NOISELESS.kp).float().expand(2, 12), atol=1e-3, rtol=0
+    )
+
+
+def test_joint_motion_stays_smooth_under_command_steps():
+    """Random command steps (every 0.5 s) must not make feet or joints jump."""
+    n = 32
+    loco = SurrogateLocomotion(NOISELESS, n, "cpu", 0)
+    g = torch.Generator().manual_seed(0)
+    limits = torch.tensor(lite3.COMMAND_LIMITS)
+    t = torch.zeros(n)
+    peak = torch.zeros(())
+    for i in range(40):
+        if i % 5 == 0:
+            cmd = (torch.rand(n, 3, generator=g) * 2 - 1) * limits
+        out = loco.step(cmd, t)
+        peak = torch.maximum(peak, out.frames[..., S["dq"]].abs().max())
+    assert float(peak) < 2 * lite3.MAX_JOINT_SPEED  # ~25-35 rad/s at 1.5 m/s, no spikes
+    assert torch.all(out.torques.abs() <= LocomotionConfig().torque_limit)

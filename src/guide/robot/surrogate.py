@@ -531,8 +531,6 @@ class SurrogateLocomotion:
         q = self.gait.joint_targets(plan.foot_w, base_pos, rot)  # (N, K, 12)
         q_prev = torch.cat([self.q[:, None], q[:, :-1]], dim=1)
         dq = (q - q_prev) / dt
-        dq_prev = torch.cat([self.dq[:, None], dq[:, :-1]], dim=1)
-        ddq = (dq - dq_prev) / dt
         # torques only where they are used: the sub-steps before each 50 Hz tick (3, 7, ...),
         # whose last one (K - 1) is also the step's output
         dec = c.control_decimation
@@ -544,7 +542,9 @@ class SurrogateLocomotion:
             [ca * acc_t[..., 0] - sa * acc_t[..., 1], sa * acc_t[..., 0] + ca * acc_t[..., 1],
              torch.zeros_like(ca)], -1,
         )  # fmt: skip
-        dq_t, ddq_t = dq[:, ticks], ddq[:, ticks]
+        dq_all = torch.cat([self.dq[:, None], dq], dim=1)  # sub-steps -1 .. K-1
+        dq_t = dq_all[:, dec::dec]
+        ddq_t = (dq_t - dq_all[:, dec - 1 : -1 : dec]) / dt  # joint accelerations at the ticks
         tau = self._stance_torques(q[:, ticks], rot[:, ticks], acc_w, plan.contacts[:, ticks])
         tau = tau + c.leg_inertia * ddq_t + c.joint_damping * dq_t
         tau = torch.clamp(tau, -c.torque_limit, c.torque_limit)  # (N, K / dec, 12)
@@ -600,7 +600,7 @@ class SurrogateLocomotion:
             ang_vel_b=omega_b[:, -1].contiguous(),
             contacts=self.contacts,
             torques=self.tau,
-            joint_acc=ddq[:, -1].contiguous(),  # = ddq_t[:, -1]
+            joint_acc=ddq_t[:, -1].contiguous(),
             collided=collided,
             fell=fell,
         )
