@@ -124,3 +124,12 @@ def test_candidate_lists_hold_every_box_a_ray_hits():
         total_hit += len(hit)
     assert total_hit > 64  # most cameras see boxes
     assert float(count.float().mean()) < 0.6 * len(scene.boxes_w) / 2  # and culling culls
+
+
+def test_per_pixel_layout_equals_per_row():
+    """The GPU thread layout (one thread per ray), run on CPU, gives the CPU layout's values."""
+    scene = tiled_scene([maze_boxes(8, 5), clutter_boxes(26, 6)], cols=2)
+    pos, rot, tiles = (torch.as_tensor(a) for a in random_poses(16, 2, seed=4, cols=2))
+    row = DepthRenderer(CFG, scene, backend="extrusion", per_pixel=False).render(pos, rot, tiles)
+    pix = DepthRenderer(CFG, scene, backend="extrusion", per_pixel=True).render(pos, rot, tiles)
+    assert torch.equal(row, pix)

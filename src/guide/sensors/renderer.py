@@ -162,6 +162,46 @@ def _safe_inv(x: float):
     return 1.0 / x
 
 
+@wp.func
+def _cast_candidates(
+    o: wp.vec3,
+    d: wp.vec3,
+    n: int,
+    m: int,
+    cand: wp.array2d(dtype=wp.int32),
+    cand_d: wp.array2d(dtype=float),
+    box_lo: wp.array(dtype=wp.vec3),
+    box_hi: wp.array(dtype=wp.vec3),
+    floor_z: float,
+    far: float,
+):
+    # The floor plane in closed form, then slab tests of camera n's m candidate boxes nearest
+    # first, stopping once the next box is farther (horizontally) than the current hit.
+    best = far
+    if d[2] < 0.0:
+        tf = (floor_z - o[2]) / d[2]
+        if tf >= 0.0 and tf < best:
+            best = tf
+    dxy = wp.sqrt(d[0] * d[0] + d[1] * d[1])
+    inv = wp.vec3(_safe_inv(d[0]), _safe_inv(d[1]), _safe_inv(d[2]))
+    j = wp.int32(0)
+    while j < m:
+        if cand_d[n, j] > best * dxy:
+            j = m
+        else:
+            b = cand[n, j]
+            la = wp.cw_mul(box_lo[b] - o, inv)
+            ha = wp.cw_mul(box_hi[b] - o, inv)
+            tmin = wp.max(wp.max(wp.min(la[0], ha[0]), wp.min(la[1], ha[1])), wp.min(la[2], ha[2]))
+            tmax = wp.min(wp.min(wp.max(la[0], ha[0]), wp.max(la[1], ha[1])), wp.max(la[2], ha[2]))
+            if tmax >= tmin and tmax >= 0.0:
+                # origin inside the box: its exit face, as a mesh cast would see it
+                th = wp.where(tmin < 0.0, tmax, tmin)
+                best = wp.min(best, th)
+            j += 1
+    return best
+
+
 @wp.kernel(enable_backward=False)
 def _extrusion_depth_kernel(
     cam_o: wp.array(dtype=wp.vec3),
@@ -179,8 +219,7 @@ def _extrusion_depth_kernel(
     far: float,
     out: wp.array2d(dtype=float),
 ):
-    # One thread per image row. Per ray: the floor plane in closed form, then slab tests of the
-    # camera's candidate boxes nearest first, stopping once no further box can be nearer.
+    # CPU layout: one thread per image row (per-camera loads once per row, not per ray).
     tid = wp.tid()
     k = tid // height
     i = tid - k * height
@@ -190,33 +229,37 @@ def _extrusion_depth_kernel(
     m = count[n]
     for jj in range(width):
         p = i * width + jj
-        d = rm * dirs[p]
-        best = far
-        if d[2] < 0.0:
-            tf = (floor_z - o[2]) / d[2]
-            if tf >= 0.0 and tf < best:
-                best = tf
-        dxy = wp.sqrt(d[0] * d[0] + d[1] * d[1])
-        inv = wp.vec3(_safe_inv(d[0]), _safe_inv(d[1]), _safe_inv(d[2]))
-        j = wp.int32(0)
-        while j < m:
-            if cand_d[n, j] > best * dxy:
-                j = m
-            else:
-                b = cand[n, j]
-                la = wp.cw_mul(box_lo[b] - o, inv)
-                ha = wp.cw_mul(box_hi[b] - o, inv)
-                tmin = wp.max(
-                    wp.max(wp.min(la[0], ha[0]), wp.min(la[1], ha[1])), wp.min(la[2], ha[2])
-                )
-                tmax = wp.min(
-                    wp.min(wp.max(la[0], ha[0]), wp.max(la[1], ha[1])), wp.max(la[2], ha[2])
-                )
-                if tmax >= tmin and tmax >= 0.0:
-                    th = wp.where(tmin < 0.0, tmax, tmin)
-                    best = wp.min(best, th)
-                j += 1
-        out[n, p] = best
+        out[n, p] = _cast_candidates(
+            o, rm * dirs[p], n, m, cand, cand_d, box_lo, box_hi, floor_z, far
+        )
+
+
+@wp.kernel(enable_backward=False)
+def _extrusion_depth_pixel_kernel(
+    cam_o: wp.array(dtype=wp.vec3),
+    cam_r: wp.array(dtype=wp.mat33),
+    dirs: wp.array(dtype=wp.vec3),
+    env0: int,
+    width: int,
+    height: int,
+    cand: wp.array2d(dtype=wp.int32),
+    cand_d: wp.array2d(dtype=float),
+    count: wp.array(dtype=wp.int32),
+    box_lo: wp.array(dtype=wp.vec3),
+    box_hi: wp.array(dtype=wp.vec3),
+    floor_z: float,
+    far: float,
+    out: wp.array2d(dtype=float),
+):
+    # GPU layout: one thread per ray (coalesced writes, enough threads for the device).
+    tid = wp.tid()
+    npix = width * height
+    k = tid // npix
+    p = tid - k * npix
+    n = env0 + k
+    out[n, p] = _cast_candidates(
+        cam_o[n], cam_r[n] * dirs[p], n, count[n], cand, cand_d, box_lo, box_hi, floor_z, far
+    )
 
 
 def _wp_device(device: torch.device) -> str:
@@ -234,6 +277,8 @@ class DepthRenderer:
         backend: ``"warp"`` (mesh BVH, the reference) or ``"extrusion"`` (boxes on a floor).
         num_threads: CPU threads a launch is split over (default: ``min(os.cpu_count(), 2)``);
             ignored on CUDA.
+        per_pixel: extrusion kernel layout, one thread per ray (True, default on CUDA) or per
+            image row (False, default on CPU); both compute the same values.
     """
 
     def __init__(
@@ -243,6 +288,7 @@ class DepthRenderer:
         device: torch.device | str = "cpu",
         backend: str = "warp",
         num_threads: int | None = None,
+        per_pixel: bool | None = None,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"unknown depth backend {backend!r}; valid: {', '.join(BACKENDS)}")
@@ -299,7 +345,10 @@ class DepthRenderer:
             self._yz_hi = wp.vec2(float(d[:, 1].max()), float(d[:, 2].max()))
             # farthest horizontal reach of a ray within z-depth `far` [m]
             self._reach = float(camera_cfg.far * d.norm(dim=1).max()) + 1e-3
-            self._kernel = _extrusion_depth_kernel
+            self.per_pixel = self.device.type == "cuda" if per_pixel is None else bool(per_pixel)
+            self._kernel = (
+                _extrusion_depth_pixel_kernel if self.per_pixel else _extrusion_depth_kernel
+            )
         wp.load_module(__name__, device=self._wp_dev)  # compile now, not inside the worker threads
 
     def __del__(self) -> None:
@@ -396,7 +445,7 @@ class DepthRenderer:
                 return [o_wp, r_wp, self._dirs, env0, w, h, cw, cdw, cntw, lo, hi, floor_z,
                         far, out_wp]  # fmt: skip
 
-            self._launch(n, h, args)
+            self._launch(n, h * w if self.per_pixel else h, args)
         return out.reshape(n, *self.shape)
 
     def _candidates(
