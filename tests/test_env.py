@@ -386,3 +386,34 @@ def test_sample_episodes_deterministic_and_valid():
         d = lay.geodesic_distance(ep.spawn[:2], ep.goal[:2])
         assert 2.0 - 0.15 <= d <= 5.0 + 0.15  # sampled on the same footprint graph
         assert lay.free_mask()[lay.xy_to_cell(ep.spawn[:2])[0], lay.xy_to_cell(ep.spawn[:2])[1]]
+
+
+def test_goal_fields_distances_and_spawn_sampling():
+    import numpy as np
+
+    from guide.envs.world import GoalFields, make_layout
+
+    maze, clutter = make_layout("maze", 0.0, 4), make_layout("cluttered", 0.5, 4)
+    gen = torch.Generator().manual_seed(0)
+    rng = np.random.default_rng(0)
+    gf = GoalFields.for_tiles([maze, clutter], 4, rng, 0.1, 0.3, "cpu")
+    assert gf.num_goals == 8 and gf.goal_tile.tolist() == [0] * 4 + [1] * 4
+    tiles = torch.tensor([0, 1] * 20)
+    goal_ids, spawn = gf.sample(tiles, 2.0, 5.0, gen)
+    assert torch.equal(gf.goal_tile[goal_ids], tiles)
+    d = gf.distance(goal_ids, spawn)
+    for i in range(len(tiles)):
+        lay = (maze, clutter)[int(tiles[i])]
+        goal = gf.goal_xy[goal_ids[i]].numpy()
+        geo = lay.geodesic_distance(spawn[i].numpy().astype(float), goal.astype(float))
+        assert 2.0 - 0.2 <= geo <= 5.0 + 0.2  # sampled on the 0.1 m grid, checked at 0.05 m
+        if lay is maze:  # maze: BFS hops between the maze cells
+            hops = lay.cell_distance(spawn[i].numpy(), goal)
+            assert float(d[i]) == float(hops)
+        else:  # clutter: the geodesic field of the same 0.1 m grid (float16 storage)
+            ref = lay.lookup(lay.distance_field(goal.astype(float), 0.3, 0.1), spawn[i].numpy())
+            assert float(d[i]) == pytest.approx(float(ref), abs=0.01)
+    # an impossible range relaxes to any reachable spawn >= 0.5 m from the goal
+    goal_ids, spawn = gf.sample(torch.tensor([1, 1]), 50.0, 60.0, gen)
+    geo = gf.geo[goal_ids, (spawn[:, 1] / 0.1).long(), (spawn[:, 0] / 0.1).long()].float()
+    assert torch.all(geo >= 0.5) and torch.all(torch.isfinite(geo))

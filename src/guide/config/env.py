@@ -221,6 +221,9 @@ class EnvConfig:
     """End the episode at success (training); False keeps it running (e.g. halt-rule evals)."""
     explore_radius: float = 1.0
     """Critic map cells within this distance of the base are marked explored [m]."""
+    goals_per_tile: int = 32
+    """Training goals per tile, each with its geodesic field precomputed at construction (so a
+    reset runs no Dijkstra); a reset draws one of its tile's goals and a spawn in range."""
     los_samples: int = 48
     """Points sampled on the base-goal segment for the line-of-sight (reachable) test [count]."""
     invalid_action: str = "raise"
@@ -264,8 +267,10 @@ class EnvConfig:
             raise ConfigError(
                 f"EnvConfig.episode_length_s must be > 0 [s], got {self.episode_length_s}"
             )
-        if self.prop_low_frames < 1 or self.depth_frames < 1:
-            raise ConfigError("EnvConfig.prop_low_frames and depth_frames must be >= 1")
+        if self.prop_low_frames < 1 or self.depth_frames < 1 or self.goals_per_tile < 1:
+            raise ConfigError(
+                "EnvConfig.prop_low_frames, depth_frames and goals_per_tile must be >= 1"
+            )
         if self.success_distance <= 0 or self.success_heading <= 0 or self.success_hold_s < 0:
             raise ConfigError(
                 "EnvConfig needs success_distance > 0 [m], success_heading > 0 [rad] and "
@@ -278,12 +283,14 @@ ENV_PRESETS: dict[str, EnvConfig] = {
     "smoke": EnvConfig(
         curriculum=CurriculumConfig(terrain_levels=2, terrain_columns=2, max_init_level=1),
         episode_length_s=20.0,
+        goals_per_tile=8,
     ),
     "cpu": EnvConfig(
         curriculum=CurriculumConfig(terrain_levels=5, terrain_columns=4, max_init_level=1),
     ),
     "paper": EnvConfig(
         curriculum=CurriculumConfig(terrain_levels=10, terrain_columns=20, max_init_level=3),
+        goals_per_tile=24,
     ),
 }
 

@@ -33,7 +33,7 @@ from guide.envs import terminations as T
 from guide.envs.curriculum import GoalCurriculum, TerrainCurriculum, level_of_row, maze_columns
 from guide.envs.episodes import EpisodeSpec
 from guide.envs.rewards import RewardContext, compute_rewards, reward_table
-from guide.envs.world import FieldMaker, make_layout, tile_seed, unique_layouts
+from guide.envs.world import GoalFields, make_layout, tile_seed, unique_layouts
 from guide.robot.backend import PROPRIO_DIM, PROPRIO_SLICES
 from guide.robot.collision import CollisionMap
 from guide.robot.command import filter_command
@@ -87,7 +87,6 @@ class NavEnv:
         self._rewards = reward_table(cfg.reward)
         n, dev = num_envs, self.device
         self._gen = torch.Generator(device=dev).manual_seed(self.seed)
-        self._np_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 5]))
         cam = cfg.camera
         self.obs_shapes: dict[str, tuple[int, ...]] = {
             "prop_low": (cfg.prop_low_frames, PROPRIO_DIM),
@@ -136,10 +135,21 @@ class NavEnv:
 
         cfg, n, dev = self.cfg, self.num_envs, self.device
         self.world = build_world(layouts, cfg.terrain, dev, grid_shape=grid_shape)
-        self._field_makers = [
-            FieldMaker(lay, FIELD_RESOLUTION, cfg.terrain.robot_radius)
-            for lay in self.world.layouts
-        ]
+        radius = cfg.terrain.robot_radius
+        if self._episodes is None:
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, 11]))
+            self.goals = GoalFields.for_tiles(
+                self.world.layouts, cfg.goals_per_tile, rng, FIELD_RESOLUTION, radius, dev
+            )
+        else:
+            self.goals = GoalFields.for_goals(
+                self.world.layouts,
+                self._episode_tile,
+                np.array([ep.goal[:2] for ep in self._episodes]),
+                FIELD_RESOLUTION,
+                radius,
+                dev,
+            )
         self.tile = torch.zeros(n, dtype=torch.long, device=dev)
         self.collision = CollisionMap.from_world(self.world, self.tile)
         if cfg.locomotion_backend == "mujoco":
@@ -163,8 +173,6 @@ class NavEnv:
         )
         self._occ = self.world.occupancy
         self._explore_offsets = O.disk_offsets(cfg.explore_radius / self._map_cell, dev)
-        fs = self._field_makers[0].shape
-        self.cell_field = torch.zeros((n, *fs), dtype=torch.float32, device=dev)
 
     @property
     def _map_cell(self) -> float:
@@ -180,6 +188,7 @@ class NavEnv:
         self.spawn_l = zeros(n, 3)  # tile-local spawn pose [x, y, yaw]
         self.goal_l = zeros(n, 3)  # tile-local goal pose
         self.goal0 = zeros(n, 3)  # goal in the spawn body frame (constant per episode)
+        self.goal_id = zeros(n, dtype=torch.long)  # index into self.goals
         self.cmd = zeros(n, 3)  # filtered command a_{t-1}
         self.a_max = self._draw(cc.a_max_low, cc.a_max_high, n)
         self.da_max = self._draw(cc.da_max_low, cc.da_max_high, n)
@@ -293,65 +302,39 @@ class NavEnv:
         ]
         self.tile[ids] = torch.tensor(tiles, dtype=torch.long, device=self.device)
 
-    def _sample_poses(self, ids: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        """Spawn and goal poses ``(M, 3)`` (tile-local) for the envs ``ids`` (per-reset work)."""
-        m = ids.numel()
-        spawn = np.zeros((m, 3))
-        goal = np.zeros((m, 3))
-        tiles = self.tile[ids].cpu().numpy()
+    def _sample_poses(self, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Goal ids ``(M,)`` and tile-local spawn / goal poses ``(M, 3)`` for the envs ``ids``."""
+        m, dev = ids.numel(), self.device
         if self._episodes is not None:
+            spawn = self.spawn_l[ids].clone()  # idle envs stand at their last spawn ...
+            goal = spawn.clone()  # ... with the goal there
+            goal_ids = self.goal_id[ids].clone()
             for k, e in enumerate(self.episode_index[ids].tolist()):
                 if e >= 0:
-                    spawn[k], goal[k] = self._episodes[e].spawn, self._episodes[e].goal
-                else:  # idle env: stand at its last spawn with the goal there
-                    spawn[k] = goal[k] = self.spawn_l[ids[k]].cpu().numpy()
-            return spawn, goal
+                    spawn[k] = torch.tensor(self._episodes[e].spawn, device=dev)
+                    goal[k] = torch.tensor(self._episodes[e].goal, device=dev)
+                    goal_ids[k] = e
+            return goal_ids, spawn, goal
         low, high = self.goal_curriculum.range()
-        for t in np.unique(tiles):
-            rows = np.flatnonzero(tiles == t)
-            lay = self.world.layouts[int(t)]
-            try:
-                pairs = lay.sample_spawn_goal(
-                    self._np_rng,
-                    len(rows),
-                    low,
-                    high,
-                    self.cfg.terrain.robot_radius,
-                    FIELD_RESOLUTION,
-                )
-            except ValueError:  # the range does not fit this tile: take any reachable pair
-                pairs = lay.sample_spawn_goal(
-                    self._np_rng,
-                    len(rows),
-                    min(low, 0.5),
-                    1e9,
-                    self.cfg.terrain.robot_radius,
-                    FIELD_RESOLUTION,
-                )
-            spawn[rows, :2], goal[rows, :2] = pairs.spawn, pairs.goal
-        yaws = self._np_rng.uniform(-math.pi, math.pi, size=(m, 2))
-        spawn[:, 2], goal[:, 2] = yaws[:, 0], yaws[:, 1]
-        return spawn, goal
+        goal_ids, spawn_xy = self.goals.sample(self.tile[ids], low, high, self._gen)
+        yaws = (torch.rand((m, 2), generator=self._gen, device=dev) * 2.0 - 1.0) * math.pi
+        spawn = torch.cat([spawn_xy, yaws[:, :1]], dim=-1)
+        goal = torch.cat([self.goals.goal_xy[goal_ids], yaws[:, 1:]], dim=-1)
+        return goal_ids, spawn, goal
 
     def _reset_envs(self, ids: torch.Tensor) -> None:
-        """Reset the state of envs ``ids (M,)``: tile, spawn / goal, fields, locomotion."""
+        """Reset the state of envs ``ids (M,)``: tile, spawn / goal, distances, locomotion."""
         if ids.numel() == 0:
             return
-        dev, cfg = self.device, self.cfg
+        cfg = self.cfg
         self._assign_tiles(ids)
         self.collision.env_tile = self.tile
-        spawn_np, goal_np = self._sample_poses(ids)
-        fields = [
-            self._field_makers[int(t)].field(g[:2])
-            for t, g in zip(self.tile[ids].tolist(), goal_np)
-        ]
-        self.cell_field[ids] = torch.from_numpy(np.stack(fields)).to(dev)
-        spawn = torch.as_tensor(spawn_np, dtype=torch.float32, device=dev)
-        goal = torch.as_tensor(goal_np, dtype=torch.float32, device=dev)
+        goal_ids, spawn, goal = self._sample_poses(ids)
+        self.goal_id[ids] = goal_ids
         self.spawn_l[ids], self.goal_l[ids] = spawn, goal
         self.goal0[ids] = O.relative_pose(goal[:, :2], goal[:, 2], spawn[:, :2], spawn[:, 2])
         d_euc = torch.linalg.vector_norm(goal[:, :2] - spawn[:, :2], dim=-1)
-        d_cell = O.lookup(self.cell_field, ids, spawn[:, :2], FIELD_RESOLUTION)
+        d_cell = self.goals.distance(goal_ids, spawn[:, :2])
         d_cell = torch.where(torch.isfinite(d_cell), d_cell, d_euc)
         self.d_euc0[ids] = self.d_euc_best[ids] = self.d_euc[ids] = d_euc
         self.d_cell0[ids] = self.d_cell_best[ids] = self.d_cell[ids] = d_cell
@@ -469,7 +452,7 @@ class NavEnv:
         cfg = self.cfg
         all_ids = torch.arange(self.num_envs, device=self.device)
         d_euc = torch.linalg.vector_norm(self.goal_l[:, :2] - xy_l, dim=-1)
-        d_cell = O.lookup(self.cell_field, all_ids, xy_l, FIELD_RESOLUTION)
+        d_cell = self.goals.distance(self.goal_id, xy_l)
         d_cell = torch.where(torch.isfinite(d_cell), d_cell, self.d_cell)  # inside a wall: hold
         yaw_err = O.wrap_angle(self.goal_l[:, 2] - ls.yaw)
         reachable = self._reachable(xy_l, d_euc, all_ids)
@@ -665,7 +648,7 @@ class NavEnv:
 
     # ------------------------------------------------------------------ checkpoints
     _STATE = (
-        "tile", "spawn_l", "goal_l", "goal0", "cmd", "a_max", "da_max", "episode_steps",
+        "tile", "goal_id", "spawn_l", "goal_l", "goal0", "cmd", "a_max", "da_max", "episode_steps",
         "hold_steps", "d_euc0", "d_euc_best", "d_euc", "d_cell0", "d_cell_best", "d_cell",
         "explored", "active", "episode_index", "path_length", "min_distance", "any_collision",
         "_prev_xy_l", "base_pos_w", "base_rot_w", "base_yaw", "lin_vel_b", "foot_contacts",
@@ -675,15 +658,14 @@ class NavEnv:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue bit-for-bit: env tensors, histories, generators,
         curricula, and the locomotion / depth-noise state (tensors only; ``torch.save`` it,
-        ``torch.load(weights_only=True)`` reads it back). The per-env cell-distance fields are
-        not stored: they are recomputed from the tile and the goal on load."""
+        ``torch.load(weights_only=True)`` reads it back). The goal fields are not stored: they
+        are rebuilt identically from the seed at construction."""
         return {
             "num_envs": self.num_envs,
             "tensors": {k: getattr(self, k).clone() for k in self._STATE},
             "returns": {g: v.clone() for g, v in self.returns.items()},
             "obs": {k: v.clone() for k, v in self._obs.items()},
             "generator": self._gen.get_state(),
-            "np_rng": self._np_rng.bit_generator.state,
             "terrain_row": self.terrain_curriculum.row.clone(),
             "goal_curriculum": self.goal_curriculum.state_dict(),
             "next_episode": getattr(self, "_next_episode", 0),
@@ -706,7 +688,6 @@ class NavEnv:
         self.returns = {g: v.to(self.device).clone() for g, v in state["returns"].items()}
         self._obs = {k: v.to(self.device).clone() for k, v in state["obs"].items()}
         self._gen.set_state(state["generator"].cpu())  # generator states are CPU byte tensors
-        self._np_rng.bit_generator.state = state["np_rng"]
         self.terrain_curriculum.row.copy_(state["terrain_row"])
         self.goal_curriculum.load_state_dict(state["goal_curriculum"])
         self._next_episode = int(state["next_episode"])
@@ -714,11 +695,6 @@ class NavEnv:
         _load_tensor_state(self.locomotion, state["locomotion"])
         _load_tensor_state(self.depth_noise, state["depth_noise"])
         self.collision.env_tile = self.tile
-        fields = [
-            self._field_makers[int(t)].field(g[:2])
-            for t, g in zip(self.tile.tolist(), self.goal_l.cpu().numpy())
-        ]
-        self.cell_field = torch.from_numpy(np.stack(fields)).to(self.device)
 
     def _log(self, n_invalid: int) -> dict[str, float]:
         """Scalars for the logger: curriculum state (mean level overall and per kind, in

@@ -10,6 +10,7 @@ itself only gathers (no per-env Python work in the hot path).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -34,40 +35,214 @@ def tile_seed(run_seed: int, row: int, column: int, columns: int) -> int:
     return (int(run_seed) % 100_000) * 10_000 + row * columns + column
 
 
-class FieldMaker:
-    """Computes the cell-distance field of a goal on one layout (cached per-layout rasters).
+class GoalFields:
+    """Goals with precomputed distance fields, and vectorized spawn sampling around them.
+
+    Every goal ``g`` lives on a tile ``goal_tile[g]`` and owns the geodesic distance field to it
+    on the footprint-inflated free space (``Layout.distance_field``, ``(H, W)`` at
+    ``resolution``, stored as float16 on the device). The *cell distance* of the progress reward
+    is read from it on clutter, and from the maze cell graph (BFS hops between the maze cell of
+    a point and the goal's cell) on mazes. Both reads are gathers over all envs, so neither a
+    step nor a reset runs a per-env Dijkstra or Python loop.
+
+    Training builds ``goals_per_tile`` random goals on every tile (:meth:`for_tiles`) and draws
+    each reset's goal among them and its spawn uniformly among the free cells (with footprint
+    clearance) whose geodesic distance is in the curriculum's range (:meth:`sample`); fixed
+    episodes get one goal per episode (:meth:`for_goals`).
 
     Args:
-        layout: the tile.
-        resolution: field grid cell [m] (a multiple of the layout's 0.05 m; 0.1 m by default).
-        radius: footprint radius for the geodesic inflation [m].
+        layouts: the world's tiles (tile-local).
+        goal_tile: (G,) tile of each goal.
+        goal_xy: (G, 2) tile-local goal positions [m].
+        resolution: field cell [m] (a multiple of the layouts' 0.05 m).
+        radius: footprint radius for inflation and clearance [m].
+        device: torch device of the tensors.
     """
 
-    def __init__(self, layout: Layout, resolution: float, radius: float) -> None:
-        self.layout = layout
+    def __init__(
+        self,
+        layouts: Sequence[Layout],
+        goal_tile: np.ndarray,
+        goal_xy: np.ndarray,
+        resolution: float,
+        radius: float,
+        device: Any,
+    ) -> None:
+        import torch
+
         self.resolution = float(resolution)
         self.radius = float(radius)
-        n = int(round(layout.size / self.resolution))
+        self.device = torch.device(device)
+        goal_tile = np.asarray(goal_tile, dtype=np.int64)
+        goal_xy = np.asarray(goal_xy, dtype=np.float64).reshape(-1, 2)
+        n = int(round(layouts[0].size / self.resolution))
         self.shape = (n, n)
-        self._cells: np.ndarray | None = None
-        if layout.maze_shape is not None:
-            rows, cols = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-            centres = layout.cell_center(np.stack([rows, cols], -1), self.resolution)
-            self._cells = layout.cell_of(centres)  # (n, n) maze cell of every grid cell
+        fields = np.stack(
+            [
+                layouts[t].distance_field(xy, self.radius, self.resolution)
+                for t, xy in zip(goal_tile.tolist(), goal_xy)
+            ]
+        )
+        self.geo = torch.from_numpy(fields).to(device=self.device, dtype=torch.float16)
+        self.goal_tile = torch.as_tensor(goal_tile, device=self.device)
+        self.goal_xy = torch.as_tensor(goal_xy, dtype=torch.float32, device=self.device)
+        # spawn candidates: free for the footprint with spawn clearance
+        cand = []
+        for lay in layouts:
+            need = max(lay.config.spawn_clearance, self.radius)
+            free = lay.free_mask(self.radius, self.resolution)
+            cand.append(free & (lay.clearance(self.resolution) >= need - 1e-6))
+        self.candidates = torch.from_numpy(np.stack(cand)).to(self.device)
+        # maze cell graph: raster of maze cells and hop counts (padded to the largest maze)
+        cells = max(
+            (lay.maze_shape[0] * lay.maze_shape[1] for lay in layouts if lay.maze_shape), default=1
+        )
+        raster = np.zeros((len(layouts), n, n), dtype=np.int64)
+        hops = np.zeros((len(layouts), cells, cells), dtype=np.float32)
+        is_maze = np.zeros(len(layouts), dtype=bool)
+        rows, cols = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        for t, lay in enumerate(layouts):
+            if lay.maze_shape is None:
+                continue
+            is_maze[t] = True
+            centres = lay.cell_center(np.stack([rows, cols], -1), self.resolution)
+            raster[t] = lay.cell_of(centres)
+            d = lay.cell_distances().astype(np.float32)
+            d[d < 0] = np.inf
+            hops[t, : d.shape[0], : d.shape[1]] = d
+        goal_cell = np.zeros(len(goal_tile), dtype=np.int64)
+        for g, (t, xy) in enumerate(zip(goal_tile.tolist(), goal_xy)):
+            if is_maze[t]:
+                goal_cell[g] = int(layouts[t].cell_of(xy))
+        self.raster = torch.from_numpy(raster).to(self.device)
+        self.hops = torch.from_numpy(hops).to(self.device)
+        self.tile_is_maze = torch.from_numpy(is_maze).to(self.device)
+        self.goal_cell = torch.from_numpy(goal_cell).to(self.device)
+        self.goals_per_tile = 0
+
+    @classmethod
+    def for_tiles(
+        cls,
+        layouts: Sequence[Layout],
+        goals_per_tile: int,
+        rng: np.random.Generator,
+        resolution: float,
+        radius: float,
+        device: Any,
+    ) -> GoalFields:
+        """``goals_per_tile`` goals drawn uniformly among each tile's spawn candidates;
+        goal ``t * goals_per_tile + k`` is the ``k``-th goal of tile ``t``."""
+        if goals_per_tile < 1:
+            raise ValueError(f"goals_per_tile must be >= 1, got {goals_per_tile}")
+        tiles, xys = [], []
+        for t, lay in enumerate(layouts):
+            need = max(lay.config.spawn_clearance, radius)
+            cand = lay.free_mask(radius, resolution) & (lay.clearance(resolution) >= need - 1e-6)
+            cells = np.argwhere(cand)
+            if len(cells) == 0:
+                raise ValueError(f"tile {t} ({lay.kind}, seed {lay.seed}) has no free goal cell")
+            pick = cells[rng.integers(len(cells), size=goals_per_tile)]
+            xys.append(lay.cell_center(pick, resolution))
+            tiles.append(np.full(goals_per_tile, t))
+        out = cls(layouts, np.concatenate(tiles), np.concatenate(xys), resolution, radius, device)
+        out.goals_per_tile = int(goals_per_tile)
+        return out
+
+    @classmethod
+    def for_goals(
+        cls,
+        layouts: Sequence[Layout],
+        goal_tile: Sequence[int],
+        goal_xy: np.ndarray,
+        resolution: float,
+        radius: float,
+        device: Any,
+    ) -> GoalFields:
+        """One goal per given (tile, xy), in order (fixed episodes: goal id = episode index)."""
+        return cls(layouts, np.asarray(goal_tile), np.asarray(goal_xy), resolution, radius, device)
 
     @property
-    def is_maze(self) -> bool:
-        return self._cells is not None
+    def num_goals(self) -> int:
+        """G."""
+        return int(self.goal_tile.shape[0])
 
-    def field(self, goal_xy: np.ndarray) -> np.ndarray:
-        """``(H, W) float32`` cell distance to ``goal_xy (2,)`` (tile coordinates): maze hops
-        on mazes, geodesic metres otherwise (inf where unreachable)."""
-        if self._cells is not None:
-            goal_cell = int(self.layout.cell_of(np.asarray(goal_xy, dtype=np.float64)))
-            hops = self.layout.cell_distances()[:, goal_cell].astype(np.float32)
-            hops[hops < 0] = np.inf
-            return hops[self._cells]
-        return self.layout.distance_field(goal_xy, self.radius, self.resolution)
+    def distance(self, goal_ids: Any, xy_l: Any) -> Any:
+        """Cell distance ``(M,)`` from tile-local points ``xy_l (M, 2)`` [m] to goals
+        ``goal_ids (M,)``: maze hops on maze tiles, geodesic metres elsewhere (inf where
+        unreachable or inside an obstacle)."""
+        import torch
+
+        n = self.shape[0]
+        col = torch.floor(xy_l[:, 0] / self.resolution).long().clamp_(0, n - 1)
+        row = torch.floor(xy_l[:, 1] / self.resolution).long().clamp_(0, n - 1)
+        geo = self.geo[goal_ids, row, col].float()
+        tile = self.goal_tile[goal_ids]
+        hop = self.hops[tile, self.raster[tile, row, col], self.goal_cell[goal_ids]]
+        return torch.where(self.tile_is_maze[tile], hop, geo)
+
+    def sample(
+        self,
+        tiles: Any,
+        low: float,
+        high: float,
+        generator: Any,
+        tries: int = 8,
+        chunk: int = 256,
+    ) -> tuple[Any, Any]:
+        """Draw a goal of each env's tile and a spawn at geodesic distance in ``[low, high]``.
+
+        Args:
+            tiles: (M,) long tile of each env (the goals of :meth:`for_tiles`).
+            low, high: geodesic spawn-goal distance range [m].
+            generator: ``torch.Generator`` on the device.
+            tries: goals tried per env before relaxing the range.
+            chunk: envs processed at once (bounds the (chunk, H, W) temporaries).
+
+        Returns:
+            ``(goal_ids (M,) long, spawn_xy (M, 2) float32)``; envs whose tile has no spawn in
+            range after ``tries`` goals take any reachable spawn at least 0.5 m from the goal
+            (and, failing that, any reachable one).
+        """
+        import torch
+
+        if self.goals_per_tile < 1:
+            raise ValueError("sample() needs goals built with GoalFields.for_tiles")
+        m = int(tiles.shape[0])
+        dev = self.device
+        goal_ids = torch.zeros(m, dtype=torch.long, device=dev)
+        spawn_cell = torch.zeros(m, dtype=torch.long, device=dev)
+        for s in range(0, m, chunk):
+            idx = torch.arange(s, min(s + chunk, m), device=dev)
+            todo = idx
+            for attempt in range(tries + 2):
+                if todo.numel() == 0:
+                    break
+                k = torch.randint(
+                    0, self.goals_per_tile, (todo.numel(),), generator=generator, device=dev
+                )
+                g = tiles[todo] * self.goals_per_tile + k
+                f = self.geo[g].float()
+                ok_cell = self.candidates[tiles[todo]] & torch.isfinite(f)
+                if attempt < tries:
+                    ok_cell &= (f >= low) & (f <= high)
+                elif attempt == tries:
+                    ok_cell &= f >= min(low, 0.5)
+                flat = ok_cell.flatten(1)
+                found = flat.any(dim=1)
+                score = torch.rand(flat.shape, generator=generator, device=dev) * flat
+                cell = score.argmax(dim=1)
+                goal_ids[todo[found]] = g[found]
+                spawn_cell[todo[found]] = cell[found]
+                todo = todo[~found]
+            if todo.numel():
+                raise ValueError(
+                    f"no reachable spawn on tiles {torch.unique(tiles[todo]).tolist()} for any "
+                    "of their goals"
+                )
+        n = self.shape[1]
+        row, col = spawn_cell // n, spawn_cell % n
+        spawn_xy = torch.stack([col, row], dim=-1).float().add_(0.5).mul_(self.resolution)
+        return goal_ids, spawn_xy
 
 
 def unique_layouts(
