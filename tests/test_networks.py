@@ -300,6 +300,26 @@ def test_parameter_table_prints_modules(capsys) -> None:
     assert "small" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("variant", ["no-high-freq", "gt-train"])
+def test_onnx_export_variants(tmp_path, variant: str) -> None:
+    import onnxruntime as ort
+
+    from guide.networks import export_onnx
+
+    m = make(variant).eval()
+    path = tmp_path / "actor.onnx"
+    wrapper = export_onnx(m, str(path))
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    args = wrapper.example_inputs(1)
+    feeds = {n: a.numpy() for n, a in zip(wrapper.input_names, args)}
+    outs = sess.run(None, feeds)
+    with torch.no_grad():
+        ref = wrapper(*args)
+    for o, r in zip(outs, ref):
+        assert o.shape == tuple(r.shape)
+        torch.testing.assert_close(torch.from_numpy(o), r, rtol=0, atol=1e-5)
+
+
 def test_onnx_export_with_state(tmp_path) -> None:
     import numpy as np
     import onnxruntime as ort
@@ -329,3 +349,23 @@ def test_onnx_export_with_state(tmp_path) -> None:
         feeds_state = {k: outs[f"{k}_out"] for k in state}
         np.testing.assert_allclose(feeds_state["h_spatial"], state["h_spatial"].numpy(), atol=1e-5)
         obs = random_obs(b, gen)
+
+
+def test_no_high_freq_reads_only_50hz_frames() -> None:
+    b = 2
+    gen = torch.Generator().manual_seed(9)
+    obs = random_obs(b, gen)
+    for variant, reads_200hz in (("no-high-freq", False), ("full", True)):
+        m = make(variant)
+        st = m.initial_state(b, "cpu")
+        ref = m.act(obs, st, deterministic=True).mean
+        o2 = dict(obs)
+        ph = obs["prop_high"].clone()
+        ph[:, [0, 1, 2, 4, 18]] += 1.0  # frames between the 50 Hz samples 3, 7, ..., 19
+        o2["prop_high"] = ph
+        changed = not torch.allclose(m.act(o2, st, deterministic=True).mean, ref, atol=1e-7)
+        assert changed == reads_200hz, variant
+        ph = obs["prop_high"].clone()
+        ph[:, 15] += 1.0  # a 50 Hz sample
+        o2["prop_high"] = ph
+        assert not torch.allclose(m.act(o2, st, deterministic=True).mean, ref, atol=1e-7)

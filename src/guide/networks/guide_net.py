@@ -212,7 +212,32 @@ class GuideActorCritic(nn.Module):
             ``obs_shapes``; needs ``prop_low (10, 46)``, ``prop_high (20, 46)``,
             ``depth (8, 30, 43)``, ``goal0 (3,)``, ``critic_vec (C,)``, ``critic_maps (2, 60, 60)``.
         value_groups: reward group names, one value network each (``("sparse", "dense")``);
-            ``single-critic`` uses one network whose output is named ``"total"``.
+            ``single-critic`` uses one network whose output is named ``"total"`` (train it on
+            the summed reward); ``value_names`` gives the column order of every value tensor.
+
+    Rollout and update (what a PPO trainer does)::
+
+        state = model.initial_state(n, device)
+        done_prev = torch.ones(n, dtype=torch.bool)   # the first obs starts an episode
+        for t in range(36):
+            state0 = state if t == 0 else state0      # keep the state before step 0
+            out = model.act(obs, state)               # under torch.no_grad()
+            values = model.value(obs)                 # (n, G)
+            obs, rew, term, trunc, extras = env.step(out.action)
+            done = term | trunc
+            state = model.reset_state(out.state, done)
+            # store obs_t, out.action, out.log_prob, values, done_prev_t; then done_prev = done
+        ev = model.evaluate(obs_seq, state0, done_prev_seq, actions)   # (T, B, ...) mini-batch
+        loss = ppo_terms(ev) + model.estimation_loss(ev.anchors, obs_seq)
+        state = model.detach_state(state)             # carried into the next rollout
+
+    ``state0`` may be given before or after its reset: envs with ``done_prev[0]`` or
+    ``fresh`` set restart at step 0 either way. Variants: ``no-high-freq`` feeds the
+    high-frequency branch with ``prop_high[:, stride-1::stride]`` (5 frames at 50 Hz for
+    stride 4, ending at the newest frame); ``no-target`` / ``no-spawn`` / ``no-velocity`` drop
+    that head (not trained, not an actor input); ``gt-inference`` trains as ``full`` and
+    replaces ``goal`` / ``spawn`` by ``goal_b`` / ``spawn_b`` in ``act(deterministic=True)``;
+    ``gt-train`` has no anchor heads and reads ``goal_b`` / ``spawn_b`` at every step.
     """
 
     def __init__(
