@@ -71,6 +71,8 @@ class MujocoConfig:
     """Fraction of the robot's weight fed forward as stance-leg joint torques ``-J^T f`` [-]."""
     max_step: float = 0.16
     """Bound on the foothold's planar distance from the nominal foothold [m]."""
+    max_stance: float = 0.22
+    """Bound on a stance foot's planar distance from its nominal foothold [m]."""
     cmd_max: tuple[float, float, float] = (1.5, 0.8, 0.8)
     """Magnitude limit of the tracked command [vx m/s, vy m/s, wz rad/s]."""
 

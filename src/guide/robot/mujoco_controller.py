@@ -121,8 +121,12 @@ class TrotController:
         lim = cfg.integral_limit
         self.v_int = (self.v_int + cfg.velocity_ki * t_update * v_err).clamp(-lim, lim)
         self.w_int = (self.w_int + cfg.velocity_ki * t_update * w_err).clamp(-lim, lim)
+        # the sweep never exceeds the controller's command range (a blocked robot scrabbles at
+        # most that fast instead of winding up)
+        v_max, w_max = self.cmd_max[:2], self.cmd_max[2:]
         v_sweep = v_cmd + cfg.velocity_gain * v_err + self.v_int
-        w_sweep = w_cmd + cfg.yaw_rate_gain * w_err + self.w_int
+        v_sweep = torch.maximum(torch.minimum(v_sweep, v_max), -v_max)
+        w_sweep = (w_cmd + cfg.yaw_rate_gain * w_err + self.w_int).clamp(-w_max, w_max)
         freq = self.gait.frequency(cmd)  # (N,) the surrogate's frequency law
         t_stance = (g.duty / freq)[:, None, None]
         nom_xy = self.nominal[None, :, :2]
@@ -160,6 +164,10 @@ class TrotController:
             r = self.foot[..., :2]
             w_cross_r = torch.cat((-r[..., 1:2], r[..., 0:1]), dim=-1) * w_sweep
             stance_xy = r - self.dt * (v_sweep + w_cross_r)
+            # a stance foot stays within reach of its nominal foothold
+            off = stance_xy - nom_xy[0]
+            scale = (cfg.max_stance / off.norm(dim=-1, keepdim=True).clamp_min(1e-9)).clamp(max=1.0)
+            stance_xy = nom_xy[0] + off * scale
             s = ((leg_phase - g.duty) / (1.0 - g.duty)).clamp(0.0, 1.0)
             blend = (s - torch.sin(2 * math.pi * s) / (2 * math.pi))[..., None]  # cycloid
             swing_xy = self.liftoff[..., :2] + (td - self.liftoff[..., :2]) * blend
