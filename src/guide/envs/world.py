@@ -35,6 +35,10 @@ def tile_seed(run_seed: int, row: int, column: int, columns: int) -> int:
     return (int(run_seed) % 100_000) * 10_000 + row * columns + column
 
 
+#: Spawns are drawn on every SPAWN_STRIDE-th cell of the field grid (0.2 m apart at 0.1 m).
+SPAWN_STRIDE = 2
+
+
 class GoalFields:
     """Goals with precomputed distance fields, and vectorized spawn sampling around them.
 
@@ -93,6 +97,13 @@ class GoalFields:
             free = lay.free_mask(self.radius, self.resolution)
             cand.append(free & (lay.clearance(self.resolution) >= need - 1e-6))
         self.candidates = torch.from_numpy(np.stack(cand)).to(self.device)
+        # spawn lattice: every SPAWN_STRIDE-th cell (0.2 m at 0.1 m fields); per goal, the lattice
+        # cells that are spawn candidates of its tile and reach the goal, and their distances
+        st = SPAWN_STRIDE
+        self._lattice_geo = self.geo[:, ::st, ::st].contiguous()
+        self._lattice_ok = (
+            self.candidates[self.goal_tile][:, ::st, ::st] & torch.isfinite(self._lattice_geo)
+        ).contiguous()
         # maze cell graph: raster of maze cells and hop counts (padded to the largest maze)
         cells = max(
             (lay.maze_shape[0] * lay.maze_shape[1] for lay in layouts if lay.maze_shape), default=1
@@ -199,7 +210,8 @@ class GoalFields:
             chunk: envs processed at once (bounds the (chunk, H, W) temporaries).
 
         Returns:
-            ``(goal_ids (M,) long, spawn_xy (M, 2) float32)``; envs whose tile has no spawn in
+            ``(goal_ids (M,) long, spawn_xy (M, 2) float32)``, the spawn a cell centre of the
+            ``SPAWN_STRIDE`` lattice; envs whose tile has no spawn in
             range after ``tries`` goals take any reachable spawn at least 0.5 m from the goal
             (and, failing that, any reachable one).
         """
@@ -221,8 +233,8 @@ class GoalFields:
                     0, self.goals_per_tile, (todo.numel(),), generator=generator, device=dev
                 )
                 g = tiles[todo] * self.goals_per_tile + k
-                f = self.geo[g].float()
-                ok_cell = self.candidates[tiles[todo]] & torch.isfinite(f)
+                f = self._lattice_geo[g].float()
+                ok_cell = self._lattice_ok[g].clone()
                 if attempt < tries:
                     ok_cell &= (f >= low) & (f <= high)
                 elif attempt == tries:
@@ -239,8 +251,8 @@ class GoalFields:
                     f"no reachable spawn on tiles {torch.unique(tiles[todo]).tolist()} for any "
                     "of their goals"
                 )
-        n = self.shape[1]
-        row, col = spawn_cell // n, spawn_cell % n
+        n = self._lattice_geo.shape[2]
+        row, col = (spawn_cell // n) * SPAWN_STRIDE, (spawn_cell % n) * SPAWN_STRIDE
         spawn_xy = torch.stack([col, row], dim=-1).float().add_(0.5).mul_(self.resolution)
         return goal_ids, spawn_xy
 
