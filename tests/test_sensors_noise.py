@@ -198,3 +198,23 @@ def test_preprocess_imports_without_torch_or_warp():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert abs(float(out.stdout.strip())) < 1e-6
+
+
+def test_fused_noise_clip_equals_separate_steps():
+    """preprocess_depth with noise fuses invalid->far and the clip into the noise pass; the
+    values equal the steps run one by one."""
+    d = torch.rand(5, 60, 86, generator=gen(8)) * 7 - 1  # negatives, sub-near, beyond far
+    d[0, 2, 3] = float("nan")
+    d[1, 4, 5] = float("inf")
+    d[2, 6, 7] = float("-inf")
+    cfg = DepthNoiseConfig(dropout_prob=0.9)
+    fused = DepthNoise(cfg, 5, seed=4).apply(d, clip=(CFG.near, CFG.far))
+    sep = DepthNoise(cfg, 5, seed=4).apply(torch.where(d > 0, d, CFG.far))
+    sep = sep.clamp(CFG.near, CFG.far)
+    assert torch.equal(fused, sep)
+    a = preprocess_depth(d, CFG, DepthNoise(cfg, 5, seed=4))
+    off = DepthNoiseConfig(gaussian=False, dropout=False, quantize=False)
+    assert torch.allclose(preprocess_depth(d, CFG, DepthNoise(off, 5, seed=4)),
+                          preprocess_depth(d, CFG), atol=1e-6)  # fmt: skip
+    ref = preprocess_depth(sep, CFG)  # sep is already valid and clipped
+    assert torch.allclose(a, ref, atol=1e-6)

@@ -79,6 +79,9 @@ def _noise_kernel(
     do_quant: int,
     step: float,
     far: float,
+    do_clip: int,
+    clip_lo: float,
+    clip_hi: float,
     gauss_table: wp.array(dtype=float),
     out: wp.array(dtype=float),
 ):
@@ -94,6 +97,8 @@ def _noise_kernel(
     bits = wp.int32(0)
     for j in range(width):
         d = depth[row + j]
+        if do_clip != 0 and not (d > 0.0):
+            d = far  # invalid (NaN, -inf, <= 0) reads far, as preprocess_depth defines
         if do_gauss != 0:
             # Draw for every pixel (valid or not) so a pixel's noise does not depend on others.
             idx = wp.int32(0)
@@ -106,12 +111,16 @@ def _noise_kernel(
                 d = d + sigma * gauss_table[idx]
         if do_quant != 0:
             d = wp.floor(d * inv_step + 0.5) * step
+        if do_clip != 0:
+            d = wp.clamp(d, clip_lo, clip_hi)
         out[row + j] = d
     if do_drop != 0:
         # Dropout comes before quantization: dropped pixels read quantize(far).
         dropped = far
         if do_quant != 0:
             dropped = wp.floor(far * inv_step + 0.5) * step
+        if do_clip != 0:
+            dropped = wp.clamp(dropped, clip_lo, clip_hi)
         for r in range(rects.shape[1]):
             q = rects[n, r]
             if i >= q[0] and i < q[2]:
@@ -196,9 +205,11 @@ class DepthNoise:
         self.env_seed[env_ids] = torch.as_tensor(seeds, device=self.device).to(torch.int32)
         self.counter[env_ids] = 0
 
-    def __call__(self, depth: Any, far: float | None = None) -> Any:
+    def __call__(
+        self, depth: Any, far: float | None = None, clip: tuple[float, float] | None = None
+    ) -> Any:
         """All enabled stages on ``depth (N, H, W)`` [m]; advances the counters."""
-        return self.apply(depth, far=far)
+        return self.apply(depth, far=far, clip=clip)
 
     def apply(
         self,
@@ -206,6 +217,7 @@ class DepthNoise:
         stages: Iterable[str] | None = None,
         advance: bool = True,
         far: float | None = None,
+        clip: tuple[float, float] | None = None,
     ) -> Any:
         """Noisy copy of ``depth``.
 
@@ -218,6 +230,10 @@ class DepthNoise:
                 noise on the next call; used to show the stages of one frame).
             far: max range [m] for this call (default: the constructor's ``far``);
                 :func:`~guide.sensors.preprocess.preprocess_depth` passes the camera's.
+            clip: ``(near, far)`` [m]: fuse preprocess_depth's structural steps around the
+                noise into the same pass — invalid inputs (NaN, -inf, <= 0) read ``far``
+                before the noise, the result is clipped to ``[near, far]`` after it. The
+                values equal ``clip(noise(where(x > 0, x, far)))``.
 
         Returns:
             same type, shape and device as ``depth``, float32 [m].
@@ -248,10 +264,12 @@ class DepthNoise:
         seed_wp = wp.from_torch(self.env_seed, dtype=wp.int32)
         cnt_wp = wp.from_torch(self.counter, dtype=wp.int32)
         x_wp, out_wp = wp.from_torch(x), wp.from_torch(out)
+        clip_lo, clip_hi = (0.0, 0.0) if clip is None else (float(clip[0]), float(clip[1]))
         launch_frames(
             _noise_kernel, n, h,
             lambda a: [x_wp, seed_wp, cnt_wp, rects_wp, a, h, w, int(do_g), float(c.sigma),
-                       int(do_d), int(do_q), float(c.quant_step), far_m, self._table, out_wp],
+                       int(do_d), int(do_q), float(c.quant_step), far_m, int(clip is not None),
+                       clip_lo, clip_hi, self._table, out_wp],
             self.device, self._pool, self.num_threads,
         )  # fmt: skip
         if advance:

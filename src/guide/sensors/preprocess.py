@@ -5,6 +5,8 @@ onboard runner (numpy + onnxruntime only) uses exactly the code the policy was t
 
 Pipeline (paper appendix, in order): [synthetic noise: Gaussian -> dropout -> quantization]
 -> clip to [near, far] -> normalize to [-0.5, 0.5] -> centre crop -> average pool.
+(Normalization runs after the pool — it is affine, so the result is the same on 4x fewer
+values; with noise, the invalid-pixel mapping and the clip run fused in the noise kernel.)
 
 Accepted raw resolutions, for any integer ``k >= 1`` (``k`` = 1 is the simulated camera):
 
@@ -69,22 +71,21 @@ def preprocess_depth(depth_m: Any, cfg: CameraConfig, noise: Any = None) -> Any:
         raise ValueError(f"depth_m must be a torch.Tensor or numpy.ndarray, got {type(depth_m)}")
     k, full = raw_scale(tuple(depth_m.shape), cfg)
     near, far = float(cfg.near), float(cfg.far)
-    # `x > 0` is False for NaN, -inf, 0 and negatives -> far; +inf passes and is clipped to far.
-    if torch_in:
+    if noise is not None:
+        # Simulation: the noise kernel also maps invalid pixels to far (before the noise) and
+        # clips (after it) in the same pass -- the steps below, fused (DepthNoise.apply).
+        x = noise(depth_m, far=far, clip=(near, far))
+    elif torch_in:
         import torch  # only reached with a torch input, so torch is installed
 
+        # `x > 0` is False for NaN, -inf, 0 and negatives -> far; +inf is clipped to far.
         x = depth_m.to(torch.float32)
         x = torch.where(x > 0, x, far)
+        x.clamp_(near, far)  # x is a fresh tensor: in place is safe
     else:
         x = np.asarray(depth_m, dtype=np.float32)
         with np.errstate(invalid="ignore"):
             x = np.where(x > 0, x, np.float32(far)).astype(np.float32, copy=False)
-    if noise is not None:
-        x = noise(x, far=far)
-    # x is a fresh array here (where / noise made it), so clipping in place is safe.
-    if torch_in:
-        x.clamp_(near, far)
-    else:
         np.clip(x, np.float32(near), np.float32(far), out=x)
     if full:
         r0 = k * (cfg.height - cfg.crop_height) // 2
@@ -95,6 +96,8 @@ def preprocess_depth(depth_m: Any, cfg: CameraConfig, noise: Any = None) -> Any:
     kp = k * cfg.pool
     lead = tuple(x.shape[:-2])
     if torch_in:
+        import torch
+
         x = torch.nn.functional.avg_pool2d(x.reshape(-1, 1, *x.shape[-2:]), kp)
         x = x.reshape(*lead, cfg.out_height, cfg.out_width)
     else:
