@@ -10,9 +10,10 @@ over envs and sub-steps:
 2. **Pose**: yaw and world xy integrate the twist (explicit Euler, yaw of the previous sub-step).
 3. **Collisions**: the body footprint outline (torso + legs' reach, a rectangle of sample points)
    is tested against the occupancy grid (envs far from obstacles are skipped via a clearance
-   field). Envs that would hit are re-simulated sub-step by sub-step: a move into an obstacle is
-   reduced to its free axis-aligned part (sliding), the blocked velocity component is removed
-   from the controller state, the step is flagged ``collided``, and an impact faster than
+   field) at the end of every 50 Hz control block (<= 3 cm of travel at 1.5 m/s). Envs that
+   would hit are re-simulated block by block: a move into an obstacle is reduced to its free
+   axis-aligned part (sliding), the blocked velocity component is removed from the actual twist
+   and the controller state, the step is flagged ``collided``, and an impact faster than
    ``fall_impact_speed`` is a fall.
 4. **Body motion**: gait-induced roll (at the stepping frequency), pitch and height bobbing (at
    twice it), plus low-passed tilt from the base acceleration; rotation matrices, angular velocity
