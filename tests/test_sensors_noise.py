@@ -218,3 +218,16 @@ def test_fused_noise_clip_equals_separate_steps():
                           preprocess_depth(d, CFG), atol=1e-6)  # fmt: skip
     ref = preprocess_depth(sep, CFG)  # sep is already valid and clipped
     assert torch.allclose(a, ref, atol=1e-6)
+
+
+def test_noise_state_round_trip():
+    d = torch.rand(3, 60, 86, generator=gen(5)) * 4 + 0.5
+    a = DepthNoise(DepthNoiseConfig(), 3, seed=9)
+    a(d)
+    state = a.state_dict()
+    expect = a(d)
+    b = DepthNoise(DepthNoiseConfig(), 3, seed=0)
+    b.load_state_dict(state)
+    assert torch.equal(b(d), expect)
+    with pytest.raises(ValueError, match="shape"):
+        DepthNoise(DepthNoiseConfig(), 4, seed=0).load_state_dict(state)

@@ -105,7 +105,10 @@ class CameraConfig:
 @dataclass(frozen=True)
 class DepthNoiseConfig:
     """Synthetic depth noise of the paper's appendix, applied in this order before
-    clip / normalize / crop / pool. Every stage can be switched off."""
+    clip / normalize / crop / pool. Every stage can be switched off.
+
+    The paper gives sigma, the dropout value (max range) and the quantization step; the
+    dropout rectangle count, probability and sizes are our choice (not in the paper)."""
 
     gaussian: bool = True
     """Add zero-mean Gaussian noise to valid pixels (depth < far)."""

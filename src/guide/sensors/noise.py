@@ -200,6 +200,18 @@ class DepthNoise:
         if pool is not None:
             pool.shutdown(wait=False)
 
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Per-env seeds and frame counters (what makes the next draws); for checkpoints."""
+        return {"env_seed": self.env_seed.clone(), "counter": self.counter.clone()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`state_dict` output (same ``num_envs``); ValueError otherwise."""
+        for key in ("env_seed", "counter"):
+            v = torch.as_tensor(state[key]) if key in state else None
+            if v is None or tuple(v.shape) != (self.num_envs,):
+                raise ValueError(f"DepthNoise state needs {key!r} of shape ({self.num_envs},)")
+            getattr(self, key).copy_(v.to(torch.int32))
+
     def reseed(self, env_ids: torch.Tensor, seeds: torch.Tensor) -> None:
         """Give envs ``env_ids (M,)`` new 31-bit ``seeds (M,)`` and restart their counters."""
         self.env_seed[env_ids] = torch.as_tensor(seeds, device=self.device).to(torch.int32)
