@@ -6,6 +6,19 @@
     env = make_env("default", num_envs=64, seed=0, device="cpu", **{"reward.collision": -10.0})
     obs = env.reset()
     obs, rewards, terminated, truncated, extras = env.step(action)  # action (N, 3) raw twist
+
+Fixed episodes (benchmarks, evaluation; curricula off)::
+
+    from guide.envs import EpisodeSpec, sample_episodes
+    eps = sample_episodes("maze", 1.0, layout_seeds=[7, 8], per_layout=10, distance=(5.0, 12.0))
+    env = make_env("default", num_envs=8, episodes=eps)  # or env.set_episodes(eps)
+    while not env.episodes_finished:
+        obs, rewards, terminated, truncated, extras = env.step(policy(obs))
+        extras["episode"]["episode_index"]  # which EpisodeSpec each ended record belongs to
+
+``EpisodeSpec(kind, level, seed, spawn=(x, y, yaw), goal=(x, y, yaw))`` names a layout
+(``"maze"``, ``"cluttered"`` or ``"empty"``) and tile-local poses; env ``i`` plays episodes
+``i, i + N, ...``; envs without an episode left are idle (``env.active`` False).
 """
 
 from __future__ import annotations
