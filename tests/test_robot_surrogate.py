@@ -317,3 +317,33 @@ def test_joint_motion_stays_smooth_under_command_steps():
         peak = torch.maximum(peak, out.frames[..., S["dq"]].abs().max())
     assert float(peak) < 2 * lite3.MAX_JOINT_SPEED  # ~25-35 rad/s at 1.5 m/s, no spikes
     assert torch.all(out.torques.abs() <= LocomotionConfig().torque_limit)
+
+
+def test_joints_follow_the_actual_base_motion():
+    """FK of the reported joints, placed at the actual base pose, keeps stance feet fixed in the
+    world (also while a wall blocks the base) and puts them on the floor."""
+    loco = SurrogateLocomotion(NOISELESS, 2, "cpu", 0, collision=_wall_map(2))
+    loco.reset(torch.arange(2), torch.tensor([[2.2, 6.0, 0.3], [5.0, 3.0, -1.0]]))
+    cmd = torch.tensor([[0.8, 0.2, 0.3], [0.5, -0.3, -0.4]])
+    t = torch.zeros(2)
+    prev_feet, prev_stance, blocked, checked = None, None, False, 0
+    for _ in range(30):
+        out = loco.step(cmd, t)
+        blocked |= bool(out.collided[0])
+        q = out.frames[:, -1, S["q"]]
+        feet_b = K.foot_positions_b(q)  # (2, 4, 3)
+        feet_w = out.base_pos_w[:, None] + (out.base_rot_w[:, None] @ feet_b[..., None])[..., 0]
+        stance = loco.last_plan.stance.all(dim=1)  # in stance for the whole step
+        floor = feet_w[..., 2][loco.last_plan.stance[:, -1]]
+        torch.testing.assert_close(
+            floor, torch.full_like(floor, lite3.FOOT_RADIUS), atol=1e-4, rtol=0
+        )
+        if prev_feet is not None:
+            both = stance & prev_stance
+            moved = (feet_w - prev_feet).norm(dim=-1)[both]
+            checked += int(both.sum())
+            if both.any():
+                assert float(moved.max()) < 1e-3
+        prev_feet, prev_stance = feet_w, loco.last_plan.stance[:, -1]
+    assert blocked  # env 0 walked into the wall on the way
+    assert checked > 20
