@@ -226,3 +226,14 @@ def test_base_pitch_adds_to_camera_pitch(backend):
     assert (d1 - d2).abs().max() < 1e-3
     d3 = DepthRenderer(c15, scene, backend=backend).render(pos, torch.eye(3)[None], tiles)
     assert (d1 - d3).abs().max() > 0.1
+
+
+def test_extrusion_refuses_a_mesh_its_boxes_do_not_describe():
+    s = big_floor_scene([[1.0, 1.0, 2.0, 2.0, 0.0, 1.0]])
+    ramp = np.array([[3.0, 0.0, 0.0], [4.0, 0.0, 0.5], [4.0, 1.0, 0.5]], np.float32)
+    faces = np.concatenate([s.faces, [[len(s.vertices), len(s.vertices) + 1, len(s.vertices) + 2]]])
+    odd = BoxScene(np.concatenate([s.vertices, ramp]), faces.astype(np.int32), s.boxes_w,
+                   s.box_tile, s.tile_origins)  # fmt: skip
+    with pytest.raises(ValueError, match="use backend='warp'"):
+        DepthRenderer(CFG, odd, backend="extrusion")
+    DepthRenderer(CFG, odd, backend="warp")  # the reference renders any mesh

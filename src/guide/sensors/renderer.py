@@ -32,7 +32,7 @@ import warp as wp
 from guide.config.sensors import CameraConfig
 from guide.sensors._launch import launch_frames
 from guide.sensors.camera import camera_pose_w, crop_pixel_dirs
-from guide.sensors.scene import as_scene
+from guide.sensors.scene import BoxScene, as_scene
 
 log = logging.getLogger(__name__)
 
@@ -262,6 +262,40 @@ def _extrusion_depth_pixel_kernel(
     )
 
 
+def check_extrusion_scene(scene: BoxScene, tol: float = 1e-3) -> None:
+    """Raise ValueError unless every mesh vertex lies on the floor plane or is a box corner.
+
+    The extrusion backend renders ``boxes_w`` and the floor, not the mesh; this guards against
+    a world whose mesh holds geometry its boxes do not describe (then use ``backend="warp"``).
+    """
+    v = np.asarray(scene.vertices, dtype=np.float64)
+    b = np.asarray(scene.boxes_w, dtype=np.float64)
+    bits = np.arange(8)
+    corners = np.stack(
+        [np.where(bits & 1, b[:, None, 2], b[:, None, 0]),
+         np.where(bits & 2, b[:, None, 3], b[:, None, 1]),
+         np.where(bits & 4, b[:, None, 5], b[:, None, 4])], axis=-1,
+    ).reshape(-1, 3)  # fmt: skip
+
+    def key(x: np.ndarray) -> np.ndarray:
+        q = np.round(x / tol).astype(np.int64)
+        with np.errstate(over="ignore"):
+            return (
+                q[:, 0] * np.int64(73856093)
+                ^ q[:, 1] * np.int64(19349663)
+                ^ q[:, 2] * np.int64(83492791)
+            )
+
+    on_floor = np.abs(v[:, 2] - scene.floor_z) <= tol
+    bad = ~on_floor & ~np.isin(key(v), key(corners))
+    if bad.any():
+        raise ValueError(
+            f"backend 'extrusion' renders boxes on a flat floor, but {int(bad.sum())} of the "
+            f"world mesh's {len(v)} vertices are neither on the floor (z = {scene.floor_z}) nor "
+            f"box corners (first: {v[bad][0].round(3).tolist()}); use backend='warp'"
+        )
+
+
 def _wp_device(device: torch.device) -> str:
     return "cpu" if device.type == "cpu" else f"cuda:{device.index or 0}"
 
@@ -326,6 +360,7 @@ class DepthRenderer:
             self._kernel = _mesh_depth_kernel
         else:
             sc = self.scene
+            check_extrusion_scene(sc)
             order = np.argsort(sc.box_tile, kind="stable")
             boxes = sc.boxes_w[order]
             per_tile = np.bincount(sc.box_tile, minlength=self.num_tiles)
