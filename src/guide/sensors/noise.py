@@ -2,12 +2,13 @@
 
 Randomness is counter-based: every draw is a hash of ``(env seed, frame counter, pixel or
 region index)`` (Warp's PCG ``rand_init``), so the noise of a frame depends only on the env's
-seed and how many frames that env has seen — not on N, on thread splitting or on the device
-order — and there is no per-env Python loop. Each env's counter advances by one per call.
+seed and how many frames that env has seen — not on N or on how a launch is split over
+threads — and there is no per-env Python loop. Each env's counter advances by one per call.
 
 Gaussian draws read a 2^16-entry table of standard-normal quantiles at a hashed 16-bit index
-(one 32-bit hash per two pixels): exact mean 0 and variance 1, tails to about +-4.3 sigma, and
-~4x cheaper on CPU than Box-Muller (log, sqrt, sin, cos per pair).
+(one 32-bit hash per two pixels): mean 0 and variance 1 by construction, tails to about
++-4.3 sigma, and several times cheaper on CPU than Box-Muller (log, sqrt, sin, cos per pair;
+measured ~3x on this machine's stage timing).
 """
 
 from __future__ import annotations
