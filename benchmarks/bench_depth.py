@@ -3,7 +3,12 @@
 Usage::
 
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/bench_depth.py [--sizes 64 256 1024]
-        [--threads 2] [--seconds 2] [--json FILE]
+        [--threads 2] [--torch-threads T] [--seconds 2] [--json FILE]
+
+Columns: wall time per render call, rays/s and frames/s from it, rays per CPU-second of the
+process (all threads; the figure least disturbed by other processes on shared cores), the
+cost of noise + preprocess_depth relative to one render, and (extrusion rows) the share of
+pixels within 1 cm of the warp reference.
 
 Scene: a 2 x 4 guide.terrain world (maze and cluttered tiles at level 1) when guide.terrain is
 importable, else synthetic mazes / clutter (guide.sensors.testing). Poses: free cells of each
@@ -84,19 +89,32 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[64, 256, 1024])
     ap.add_argument("--threads", type=int, default=2, help="CPU threads per launch")
+    ap.add_argument(
+        "--torch-threads",
+        type=int,
+        default=None,
+        help="torch intra-op threads (default: --threads); preprocess_depth runs in torch",
+    )
     ap.add_argument("--seconds", type=float, default=2.0, help="timing budget per figure [s]")
     ap.add_argument("--cuda-sizes", type=int, nargs="+", default=[256, 1024, 2048, 8192])
     ap.add_argument("--json", default=None, help="write the figures to this file")
     args = ap.parse_args(argv)
 
-    torch.set_num_threads(args.threads)
+    torch_threads = args.torch_threads or args.threads
+    torch.set_num_threads(torch_threads)
     cam = CameraConfig()
     world, layouts, scene_desc = make_world()
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
-          f"torch {torch.__version__}; threads per launch {args.threads}")  # fmt: skip
+          f"torch {torch.__version__} ({torch_threads} threads); Warp threads per launch "
+          f"{args.threads}")  # fmt: skip
     print(f"scene: {scene_desc}; {cam.crop_height}x{cam.crop_width} rays per frame")
-    res: dict = {"scene": scene_desc, "threads": args.threads, "rays_per_frame": 60 * 86}
+    res: dict = {
+        "scene": scene_desc,
+        "threads": args.threads,
+        "torch_threads": torch_threads,
+        "rays_per_frame": cam.crop_height * cam.crop_width,
+    }
     hdr = f"{'device':6} {'backend':10} {'N':>6} {'ms/batch':>9} {'Mrays/s':>8} {'frames/s':>9} "
     hdr += f"{'Mrays/cpu-s':>12} {'noise+pre/render':>17} {'<=1cm %':>8}"
     print(hdr)
