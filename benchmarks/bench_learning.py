@@ -116,10 +116,16 @@ def main() -> None:
             "eval_s": time.perf_counter() - t0,
         }
         curve.append(row)
+
+        def f(v, d=2):
+            return "-" if v is None else f"{v:.{d}f}"
+
         print(
-            "it {iteration:5d}  {train_min:6.1f} min  SR {eval_sr:5.1f} %  final d {eval_final_distance_m:.2f} m  "
-            "MTE target {eval_mte_target_m} spawn {eval_mte_spawn_m} vel {eval_mte_velocity_mps}  "
-            "train success {train_success}".format(**row),
+            f"it {row['iteration']:5d}  {row['train_min']:6.1f} min  SR {f(row['eval_sr'], 1)} %  "
+            f"final d {f(row['eval_final_distance_m'])} m  MTE target {f(row['eval_mte_target_m'])} m "
+            f"spawn {f(row['eval_mte_spawn_m'])} m vel {f(row['eval_mte_velocity_mps'])} m/s  "
+            f"train success {f(row['train_success'])}  level {f(row['terrain_level'])}  "
+            f"goal max {f(row['goal_distance_max'])} m",
             flush=True,
         )
         out.mkdir(parents=True, exist_ok=True)

@@ -56,3 +56,16 @@ def test_unknown_preset_and_variant_list_valid_ones():
         train_main(["--preset", "fast"])
     with pytest.raises(ConfigError, match="valid variants: full, .*single-critic"):
         train_main(["--preset", "smoke", "--variant", "nope"])
+
+
+def test_single_critic_variant_end_to_end():
+    from guide.config.base import override
+    from guide.config.rl import get_train_config
+    from guide.rl.factory import make_runner
+
+    cfg = override(get_train_config("smoke"), {"variant": "single-critic", "runner.num_envs": 2})
+    run = make_runner(cfg)
+    assert run.value_groups == ("total",)
+    stats = run.iterate()
+    assert run.storage.rewards.shape == (cfg.ppo.num_steps, 2, 1)
+    assert "loss/value_total" in stats and torch.isfinite(torch.tensor(stats["loss/value"]))

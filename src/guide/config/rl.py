@@ -179,7 +179,9 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
         env=ENV_PRESETS["cpu"],
         network=NETWORK_PRESETS["small"],
         ppo=PPOConfig(),
-        runner=RunnerConfig(num_envs=64, iterations=400, save_interval=10),
+        # one torch thread: on a shared 2-core CPU two OpenMP threads per process were measured
+        # up to ~70x slower per op (barrier spinning); on an idle machine try torch_threads=2
+        runner=RunnerConfig(num_envs=64, iterations=400, save_interval=10, torch_threads=1),
         preset="cpu",
     ),
     # the paper's scale: 2,048 envs on one GPU, Table 3 hyper-parameters
