@@ -13,7 +13,7 @@ from guide.rl.checkpoint import CheckpointError, load_checkpoint
 from guide.rl.gae import combine_advantages, compute_gae
 from guide.rl.ppo import gaussian_kl
 from guide.rl.runner import Runner, TrainingStopped
-from test_rl_dummies import DummyEnv, TinyPolicy, small_cfgs
+from test_rl_dummies import DummyEnv, TinyPolicy, TinyPolicyGen, small_cfgs
 
 
 def _col(x):
@@ -113,11 +113,13 @@ def test_gaussian_kl_against_closed_form():
 
 def _runner(tmp_path=None, seed=3, init_seed=0, policy=None, env=None, ppo=None, config=None, **kw):
     torch.manual_seed(init_seed)
+    if policy is None or isinstance(policy, type):  # a class: build it after seeding
+        policy = (policy or TinyPolicy)()
     p, r = small_cfgs()
     ppo = ppo or p
     return Runner(
         env or DummyEnv(num_envs=8, seed=seed),
-        policy or TinyPolicy(),
+        policy,
         ppo,
         r,
         seed=seed,
@@ -193,15 +195,18 @@ def test_single_critic_trains_on_weighted_reward_sum():
     )
 
 
-def test_resume_reproduces_next_iterations_exactly(tmp_path):
-    straight = _runner()
+@pytest.mark.parametrize("policy_cls", [TinyPolicy, TinyPolicyGen], ids=["global-rng", "generator"])
+def test_resume_reproduces_next_iterations_exactly(tmp_path, policy_cls):
+    straight = _runner(policy=policy_cls)
     stats_a = [straight.iterate() for _ in range(3)]
-    first = _runner(tmp_path / "run")
+    torch.manual_seed(12345)  # whatever happened to the global RNG in between
+    first = _runner(tmp_path / "run", policy=policy_cls)
     first.learn(2)
     ckpt_path = tmp_path / "run" / "last.pt"
     raw = torch.load(ckpt_path, weights_only=True)  # plain tensors / containers only
     assert raw["iteration"] == 2 and raw["git_hash"] and raw["format_version"] == 1
-    resumed = _runner(init_seed=99)  # other initial weights: everything must come from the file
+    # other initial weights: everything must come from the file
+    resumed = _runner(init_seed=99, policy=policy_cls)
     resumed.load(load_checkpoint(ckpt_path))
     assert resumed.iteration == 2
     stats_c = resumed.iterate()

@@ -203,3 +203,17 @@ def test_tiny_policy_replay_matches_act():
         state = pol.reset_state(out.state, done)
     ev = pol.evaluate({"x": torch.stack(xs)}, state0, torch.stack(dps))
     torch.testing.assert_close(ev.log_prob(torch.stack(acts)), torch.stack(lps))
+
+
+class TinyPolicyGen(TinyPolicy):
+    """Like :class:`TinyPolicy` but draws its action noise from a given generator (as
+    ``GuideActorCritic.act(..., generator=)`` does)."""
+
+    def act(self, obs, state, deterministic=False, generator=None):
+        h = self.gru(obs["x"], state["h"])
+        mean, anchors = self._head(h)
+        std = self.log_std.exp()
+        noise = torch.randn(mean.shape, generator=generator)
+        action = mean if deterministic else mean + std * noise
+        dist = torch.distributions.Normal(mean, std)
+        return ActOut(action, dist.log_prob(action).sum(-1), mean, anchors, {"h": h})
