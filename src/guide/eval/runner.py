@@ -84,7 +84,7 @@ def run_episodes(
     if not env.fixed_episodes:
         raise ValueError("run_episodes needs an env in fixed-episode mode (NavEnv.set_episodes)")
     n, dev = env.num_envs, env.device
-    total = len(env._episodes)
+    total = env.num_fixed_episodes
     obs = env.observations()
     err = torch.zeros((n, 3), device=dev)  # target, spawn, velocity error sums
     has = {"goal": False, "spawn": False, "vel": False}
@@ -93,6 +93,8 @@ def run_episodes(
     rows: list[dict[str, np.ndarray]] = []
     traj: dict[int, dict[str, list]] = {}
     finished = 0
+    if progress is not None:
+        progress(0, total)
     for _ in range(total * env.max_episode_steps + 1):
         if env.episodes_finished:
             break

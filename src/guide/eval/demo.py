@@ -1,0 +1,231 @@
+"""The quick-start job: train a small policy on CPU for a bounded time, evaluate it on a
+reduced benchmark suite beside the two baselines, and write a report folder.
+
+``out/`` receives ``run/`` (checkpoints, TensorBoard events, resolved config),
+``history.json`` and ``learning_curve.png``, ``results.json`` and ``results.md`` (the paper's
+tables for the policy, the oracle and the classical baseline), per-setting trajectory plots,
+an episode GIF, and ``report.md`` tying them together.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import platform
+import subprocess
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from guide.config.eval import EvalConfig
+from guide.eval.plots import save_learning_curve
+from guide.eval.report import controller_factory, run_benchmark, write_results
+
+log = logging.getLogger(__name__)
+
+CURVE_KEYS = (
+    "episode/success",
+    "episode/progress",
+    "anchor/goal_error_m",
+    "anchor/spawn_error_m",
+    "anchor/vel_error",
+    "env/curriculum/terrain_level",
+    "env/curriculum/goal_distance_max",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+    """The quick-start job."""
+
+    out: str = "report"
+    """Report folder (created)."""
+    minutes: float = 12.0
+    """Training wall time [min]."""
+    preset: str = "cpu"
+    """Training preset (``guide.config.rl.TRAIN_PRESETS``)."""
+    variant: str = "full"
+    """Ablation variant."""
+    num_envs: int = 0
+    """Parallel training envs; 0 = the preset's."""
+    seed: int = 0
+    """Training seed (the evaluation uses its own, disjoint layout seeds)."""
+    settings: tuple[str, ...] = ("cluttered-easy", "maze-easy")
+    """Benchmark settings of the reduced suite."""
+    layouts: int = 5
+    """Layouts per setting."""
+    episodes: int = 20
+    """Episodes per setting."""
+    baselines: bool = True
+    """Also evaluate the oracle and classical baselines on the same suite."""
+    threads: int = 0
+    """torch threads; 0 = torch's default (all cores)."""
+
+
+def _git_hash() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parent,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
+    """Train for ``cfg.minutes``; returns the final checkpoint and the per-iteration stats."""
+    from guide.config.base import override
+    from guide.config.rl import get_train_config
+    from guide.rl.distributed import DistContext
+    from guide.rl.factory import make_runner
+
+    tcfg = get_train_config(cfg.preset)
+    overrides: dict[str, Any] = {
+        "variant": cfg.variant,
+        "seed": cfg.seed,
+        "runner.max_time_s": cfg.minutes * 60.0,
+        "runner.iterations": max(tcfg.runner.iterations, 100_000),
+        "runner.out": str(out),
+        "runner.run_name": "run",
+        "runner.save_interval": 10,
+    }
+    if cfg.num_envs:
+        overrides["runner.num_envs"] = cfg.num_envs
+    tcfg = override(tcfg, overrides)
+    device = torch.device(tcfg.runner.device if torch.cuda.is_available() else "cpu")
+    runner = make_runner(tcfg, out / "run", DistContext(), device)
+    try:
+        history = runner.learn()
+    finally:
+        runner.close()
+    return Path(runner.last_checkpoint), history
+
+
+def _curve(history: list[dict[str, float]]) -> dict[str, list[float]]:
+    curve: dict[str, list[float]] = {"iteration": [float(i + 1) for i in range(len(history))]}
+    for key in CURVE_KEYS:
+        if any(key in h for h in history):
+            last = float("nan")
+            vals = []
+            for h in history:
+                last = float(h.get(key, last))
+                vals.append(last)
+            curve[key] = vals
+    return curve
+
+
+def run_demo(cfg: DemoConfig) -> Path:
+    """Train, evaluate and write the report; returns the path of ``report.md``."""
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    log.info("training %s/%s for %.1f min -> %s", cfg.preset, cfg.variant, cfg.minutes, out / "run")
+    ckpt, history = train(cfg, out)
+    train_s = time.perf_counter() - t0
+    curve = _curve(history)
+    (out / "history.json").write_text(json.dumps(history, indent=1))
+    if len(curve) > 1:
+        save_learning_curve(curve, out / "learning_curve.png", "iteration")
+
+    from tqdm import tqdm
+
+    bars: dict[str, Any] = {}
+
+    def progress(name: str, done: int, total: int) -> None:
+        bar = bars.get(name)
+        if bar is None:
+            bar = bars[name] = tqdm(total=total, desc=f"eval {name}", unit="ep")
+        bar.n = done
+        bar.refresh()
+        if done >= total:
+            bar.close()
+
+    ecfg = EvalConfig(layouts=cfg.layouts, episodes=cfg.episodes, num_envs=cfg.episodes)
+    results: dict[str, dict[str, Any]] = {}
+    rows: list[tuple[str | None, str | None, Path | None]] = [(str(ckpt), None, out / "policy")]
+    if cfg.baselines:
+        rows += [(None, "oracle", out / "oracle"), (None, "classical", None)]
+    t1 = time.perf_counter()
+    for checkpoint, baseline, plots in rows:
+        factory, env_cfg, name = controller_factory(checkpoint, baseline, "cpu")
+        results[name] = run_benchmark(
+            factory, env_cfg, cfg.settings, ecfg, "cpu", plots, progress=progress
+        )
+    eval_s = time.perf_counter() - t1
+    meta = {
+        "git": _git_hash(),
+        "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
+        "torch": torch.__version__,
+        "train_minutes": train_s / 60.0,
+        "iterations": len(history),
+        "eval_minutes": eval_s / 60.0,
+        "checkpoint": str(ckpt),
+        "demo": dataclasses.asdict(cfg),
+    }
+    md = write_results(results, out / "results.json", out / "results.md", extra=meta)
+    report = out / "report.md"
+    report.write_text(_report_text(cfg, meta, history, md, out))
+    log.info("report: %s", report)
+    return report
+
+
+def _report_text(
+    cfg: DemoConfig, meta: dict[str, Any], history: Sequence[dict[str, float]], md: str, out: Path
+) -> str:
+    first = history[0] if history else {}
+    last = history[-1] if history else {}
+
+    def fmt(h: dict[str, float], key: str) -> str:
+        return f"{h[key]:.3f}" if key in h else "n/a"
+
+    lines = [
+        "# guide demo report",
+        "",
+        f"Trained `{cfg.preset}`/`{cfg.variant}` for {meta['train_minutes']:.1f} min "
+        f"({meta['iterations']} iterations) on {meta['machine']} (git {meta['git']}, "
+        f"torch {meta['torch']}); evaluated on {cfg.episodes} episodes x {len(cfg.settings)} "
+        f"settings over {cfg.layouts} layouts each ({meta['eval_minutes']:.1f} min).",
+        "",
+        "## Learning",
+        "",
+        "| | first iteration | last iteration |",
+        "|---|---|---|",
+    ]
+    for key in CURVE_KEYS:
+        if key in first or key in last:
+            lines.append(f"| {key} | {fmt(first, key)} | {fmt(last, key)} |")
+    lines += [
+        "",
+        "![learning curve](learning_curve.png)",
+        "",
+        "## Benchmark (reduced suite)",
+        "",
+        md,
+        "",
+    ]
+    for name in cfg.settings:
+        for folder in ("policy", "oracle"):
+            if (out / folder / f"{name}_trajectories.png").exists():
+                lines.append(f"![{folder} {name}]({folder}/{name}_trajectories.png)")
+    gif = (
+        [p for p in sorted((out / "policy").glob("*_episode.gif"))]
+        if (out / "policy").exists()
+        else []
+    )
+    if gif:
+        lines += ["", f"![episode]({gif[0].relative_to(out)})"]
+    lines += [
+        "",
+        f"Checkpoint: `{meta['checkpoint']}`; TensorBoard: `tensorboard --logdir {out / 'run'}`.",
+        "",
+    ]
+    return "\n".join(lines)
