@@ -141,6 +141,8 @@ def main() -> None:
         runner.learn(10**9)
         train_s += time.perf_counter() - t0
         record()
+        if runner.stop_requested:  # Ctrl-C / SIGTERM: the runner saved a checkpoint
+            break
     try:
         from guide.eval.plots import save_learning_curve
 

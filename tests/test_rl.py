@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import signal
 
 import pytest
 import torch
@@ -288,3 +290,22 @@ def test_non_finite_network_loss_is_named():
     ):
         run.learn(1)
     assert torch.equal(before, _flat(run.model))  # the bad step was never applied
+
+
+class _SigtermEnv(DummyEnv):
+    """Sends this process SIGTERM at its 4th step (inside the first rollout)."""
+
+    def step(self, action):
+        if self.steps == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return super().step(action)
+
+
+def test_sigterm_finishes_the_iteration_and_saves(tmp_path):
+    run = _runner(tmp_path / "r", env=_SigtermEnv(num_envs=8, seed=3))
+    run.rcfg = RunnerConfig(num_envs=8, save_interval=100, progress=False, tensorboard=False)
+    before = signal.getsignal(signal.SIGTERM)
+    hist = run.learn(5)
+    assert len(hist) == 1 and run.stop_requested
+    assert load_checkpoint(tmp_path / "r" / "last.pt")["iteration"] == 1
+    assert signal.getsignal(signal.SIGTERM) is before  # handlers restored

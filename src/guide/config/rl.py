@@ -33,8 +33,10 @@ class PPOConfig:
     """Entropy bonus coefficient."""
     value_coef: float = 1.0
     """Coefficient of the value loss (summed over the reward groups)."""
-    clip_value_loss: bool = True
-    """Clip the value update around the collection values (rsl_rl default)."""
+    clip_value_loss: bool = False
+    """Clip each value prediction to within ``clip`` of its collection value (rsl_rl's default
+    is on). Off here: the dense returns are O(100) (progress 60, collision -50 per step), and a
+    0.2 clip would let a critic move only 0.2 per iteration."""
     estimation_coef: float = 1.0
     """Coefficient of the spatial-anchor estimation loss ``MSE(v) + Huber(g) + Huber(s)``."""
     learning_rate: float = 1e-3
@@ -50,7 +52,11 @@ class PPOConfig:
     lr_factor: float = 1.5
     """Adaptive step: divide by it when KL > 2 * desired, multiply when KL < desired / 2."""
     max_grad_norm: float = 1.0
-    """Global gradient-norm clip."""
+    """Gradient-norm clip (of the actor's and the critic's parameters each, see below)."""
+    separate_critic_grad_clip: bool = True
+    """Clip the critic's gradient norm (``model.critic``) apart from the actor's. The GUIDE
+    critic shares no weights with the actor; a joint clip lets the O(100) value loss scale the
+    policy gradient down by its own norm. False: one joint clip over all parameters (rsl_rl)."""
     group_names: tuple[str, ...] = ("sparse", "dense")
     """Reward groups, in the order of ``group_weights`` (must match the env's reward groups)."""
     group_weights: tuple[float, ...] = (1.0, 1.0)

@@ -116,6 +116,10 @@ class PPO:
         self.dist = dist_ctx or DistContext()
         self.learning_rate = cfg.learning_rate
         self.optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
+        critic = getattr(model, "critic", None)
+        self._critic_ids: set[int] | None = None
+        if cfg.separate_critic_grad_clip and isinstance(critic, nn.Module):
+            self._critic_ids = {id(p) for p in critic.parameters()}
 
     # -- helpers --------------------------------------------------------------------------------
 
@@ -220,7 +224,16 @@ class PPO:
                 n = p.numel()
                 p.grad.copy_(flat[offset : offset + n].view_as(p))
                 offset += n
-            grad_norm = nn.utils.clip_grad_norm_(with_grad, c.max_grad_norm)
+            if self._critic_ids is None:
+                grad_norm = nn.utils.clip_grad_norm_(with_grad, c.max_grad_norm)
+                critic_norm = grad_norm
+            else:  # actor and critic share no weights: clip each side on its own
+                grad_norm = nn.utils.clip_grad_norm_(
+                    [p for p in with_grad if id(p) not in self._critic_ids], c.max_grad_norm
+                )
+                critic_norm = nn.utils.clip_grad_norm_(
+                    [p for p in with_grad if id(p) in self._critic_ids], c.max_grad_norm
+                )
             self.optimizer.step()
 
             with torch.no_grad():
@@ -233,6 +246,7 @@ class PPO:
                 "policy/kl": kl,
                 "policy/clip_fraction": float(clip_frac),
                 "policy/grad_norm": float(grad_norm),
+                "policy/critic_grad_norm": float(critic_norm),
                 "policy/mean_std": float(std.detach().mean()),
             }
             for name, v in zip(self.group_names, value_per_group.detach()):

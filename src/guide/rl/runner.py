@@ -445,6 +445,12 @@ class Runner:
             old[sig] = signal.signal(sig, handler)
         return old
 
+    @property
+    def stop_requested(self) -> bool:
+        """True once SIGINT / SIGTERM asked this run to stop (callers looping over
+        :meth:`learn` should stop too)."""
+        return self._stop
+
     def _stop_all(self, timed_out: bool = False) -> bool:
         # every rank must take the same decision (a checkpoint save is collective)
         flag = torch.tensor([1.0 if (self._stop or timed_out) else 0.0], device=self.device)
