@@ -34,9 +34,9 @@ class MujocoConfig:
     """Worker threads of ``mujoco.batch.Batch`` (0: all CPU cores)."""
 
     # --- joint PD servos ------------------------------------------------------------------
-    kp: float = 45.0
+    kp: float = 60.0
     """Joint position gain [N m / rad] (all 12 joints)."""
-    kd: float = 1.2
+    kd: float = 1.5
     """Joint velocity gain [N m s / rad]."""
     torque_limit: float = 30.0
     """Symmetric joint torque limit [N m] (Lite3: ~30 N m)."""
@@ -49,12 +49,13 @@ class MujocoConfig:
     height of its default pose (0.336 m), so both backends show the same joint posture."""
     gait: GaitConfig = field(
         default_factory=lambda: GaitConfig(
-            freq_base=2.2, freq_per_speed=1.0, freq_per_yaw_rate=0.0, raibert_gain=0.12
+            freq_base=2.2, freq_per_speed=1.4, freq_per_yaw_rate=0.0, raibert_gain=0.12
         )
     )
     """Trot gait parameters (the surrogate's GaitConfig: duty, frequency law, swing height,
     Raibert gain, activity ramp). Physics needs quicker steps than the surrogate's defaults
-    (1.8 Hz + 0.8 Hz/(m/s)) and twice its Raibert gain to stay upright at 0.8 m/s sideways."""
+    (2.2 Hz + 1.4 Hz/(m/s) vs 1.8 + 0.8) and twice its Raibert gain to stay upright at
+    0.8 m/s sideways."""
     velocity_gain: float = 0.4
     """Stance sweep feedback: sweep speed = cmd + gain * (cmd - measured) [-]."""
     yaw_rate_gain: float = 0.5
@@ -69,8 +70,6 @@ class MujocoConfig:
     """Leg-length correction per rad/s of roll / pitch rate, times the lever arm [m s / (rad m)]."""
     load_feedforward: float = 1.0
     """Fraction of the robot's weight fed forward as stance-leg joint torques ``-J^T f`` [-]."""
-    max_step: float = 0.16
-    """Bound on the foothold's planar distance from the nominal foothold [m]."""
     max_stance: float = 0.22
     """Bound on a stance foot's planar distance from its nominal foothold [m]."""
     cmd_max: tuple[float, float, float] = (1.5, 0.8, 0.8)

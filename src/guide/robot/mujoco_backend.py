@@ -239,7 +239,7 @@ class MujocoLocomotion:
         self.qpos[idn] = qpos
         self.qvel[idn] = 0.0
         self.batch.forward(idn)
-        self.controller.reset(ids)
+        self.controller.reset(ids, torch.as_tensor(pose, dtype=torch.float32))
         self.q_target[ids] = torch.as_tensor(q, dtype=torch.float32)
         self.cmd_prev[ids] = 0.0
         self._torques[idn] = 0.0
@@ -309,8 +309,11 @@ class MujocoLocomotion:
         cos_tilt = np.cos(cfg.fall_tilt)
         for u in range(n_updates):
             s = self._state()
+            yaw = np.arctan2(s["rot"][:, 1, 0], s["rot"][:, 0, 0])
             q_set, _ = self.controller.update(
                 cmd_c,
+                torch.as_tensor(s["pos"][:, :2], dtype=torch.float32),
+                torch.as_tensor(yaw, dtype=torch.float32),
                 torch.as_tensor(s["lin_vel_b"], dtype=torch.float32),
                 torch.as_tensor(s["ang_vel_b"], dtype=torch.float32),
                 torch.as_tensor(s["gravity_b"], dtype=torch.float32),
