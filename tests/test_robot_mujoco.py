@@ -71,8 +71,9 @@ def _smooth_commands(seed: int, steps: int, n: int, limits) -> torch.Tensor:
 
 TRACK_LIMITS = (1.2, 0.6, 0.8)
 """The env's largest per-env command limits a_max (EnvConfig a_max_high)."""
-TRACK_TOL = (0.15, 0.1, 0.15)
-"""Stated tracking error: mean |1 s-average twist - 1 s-average command| [m/s, m/s, rad/s]."""
+TRACK_TOL = (0.10, 0.05, 0.10)
+"""Stated tracking error: mean |1 s-average twist - 1 s-average command| [m/s, m/s, rad/s]
+(measured 0.052, 0.022, 0.047 for this seed)."""
 
 
 @pytest.mark.slow
