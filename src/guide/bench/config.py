@@ -83,7 +83,7 @@ BENCH_PRESETS: dict[str, BenchConfig] = {
     "full": BenchConfig(),
     "quick": BenchConfig(
         sizes=(64, 256),
-        train_sizes=(16, 64),
+        train_sizes=(64,),
         repeats=3,
         warmup=1,
         min_repeat_s=0.05,

@@ -3,7 +3,9 @@
 One call of the measured function is ``env.step(action)`` on all ``N`` envs with random raw
 twists (its own seeded generator): locomotion (20 sub-steps), rewards, terminations, the resets
 of the envs that finished, depth rendering + noise + preprocessing and the observation histories.
-The figure is ``N / median step time``. The env is the bench preset's (``TrainConfig.env``),
+The figure is ``N / median step time``. ``env_steps_per_s_warp_depth`` is the same with the
+Warp mesh caster (the general reference) in place of the env's own depth backend: the env-level
+"before" of the extrusion fast path. The env is the bench preset's (``TrainConfig.env``),
 built once per size and shared with the depth, locomotion and train figures.
 """
 
@@ -40,7 +42,22 @@ def random_actions(n: int, device: torch.device, seed: int) -> Any:
 
 
 def measure(ctx: RunContext, env: Any, n: int) -> None:
-    """Fill ``env_steps_per_s[n]``."""
+    """Fill ``env_steps_per_s[n]`` and ``env_steps_per_s_warp_depth[n]`` (the same env with
+    its depth renderer swapped for the Warp mesh reference for the time of the measurement)."""
     draw = random_actions(n, ctx.device, ctx.cfg.seed + 1)
-    timing = ctx.timing(lambda: env.step(draw()))
-    put(ctx.results, "env_steps_per_s", n, n / timing.median_s)
+    if "env_steps_per_s" in ctx.results:
+        timing = ctx.timing(lambda: env.step(draw()))
+        put(ctx.results, "env_steps_per_s", n, n / timing.median_s)
+    if "env_steps_per_s_warp_depth" in ctx.results:
+        from guide.sensors import DepthRenderer
+
+        own = env.renderer
+        env.renderer = DepthRenderer(
+            env.cfg.camera, env.world, ctx.device, backend="warp",
+            num_threads=ctx.cfg.depth_threads or None,
+        )  # fmt: skip
+        try:
+            timing = ctx.timing(lambda: env.step(draw()))
+        finally:
+            env.renderer = own
+        put(ctx.results, "env_steps_per_s_warp_depth", n, n / timing.median_s)

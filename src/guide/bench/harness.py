@@ -16,6 +16,7 @@ time. CUDA work is synchronised before every clock read.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import gc
@@ -27,7 +28,7 @@ import platform
 import resource
 import statistics
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -80,6 +81,8 @@ FIGURES: dict[str, Figure] = {
                "surrogate locomotion, 200 Hz sub-steps x envs", 1e6, "M/s"),
         Figure("env_steps_per_s", "env", "steps/s", "N",
                "NavEnv policy steps x envs per second, depth included"),
+        Figure("env_steps_per_s_warp_depth", "env", "steps/s", "N",
+               "the same env with the Warp mesh depth caster (reference path)"),
         Figure("actor_ms_per_step", "actor", "ms", "batch",
                "actor act() per policy step (inference mode)"),
         Figure("update_samples_per_s", "update", "samples/s", "N",
@@ -563,6 +566,15 @@ def run_benchmarks(cfg: BenchConfig) -> dict[str, Any]:
     memory = PeakMemory(device)
     meta["memory_method"] = memory.method
     meta["rss_before_mb"] = {}
+    meta["section_s"] = {}
+
+    @contextlib.contextmanager
+    def clock(name: str) -> Iterator[None]:
+        log.info("bench %s ...", name)
+        t0 = time.perf_counter()
+        yield
+        meta["section_s"][name] = round(time.perf_counter() - t0, 2)
+        log.info("bench %s done in %.1f s", name, meta["section_s"][name])
 
     env_families = [f for f in ("env", "depth", "locomotion") if ctx.wants(f)]
     env_sizes = cfg.sizes if env_families else ()
@@ -571,27 +583,28 @@ def run_benchmarks(cfg: BenchConfig) -> dict[str, Any]:
         gc.collect()
         meta["rss_before_mb"][str(n)] = rss_mb()
         memory.reset()
-        env = env_mod.build_env(ctx, n)
+        with clock(f"build_env/{n}"):
+            env = env_mod.build_env(ctx, n)
         if n in env_sizes:
             for fam in env_families:
-                log.info("bench %s N=%d", fam, n)
-                {"env": env_mod, "depth": depth_mod, "locomotion": loco_mod}[fam].measure(
-                    ctx, env, n
-                )
+                with clock(f"{fam}/{n}"):
+                    {"env": env_mod, "depth": depth_mod, "locomotion": loco_mod}[fam].measure(
+                        ctx, env, n
+                    )
         if n in train_sizes:
-            log.info("bench train N=%d", n)
-            train_mod.measure(ctx, env, n)
+            with clock(f"train/{n}"):
+                train_mod.measure(ctx, env, n)
             put(ctx.results, "peak_memory_mb", n, memory.peak_mb())
         del env
     if ctx.wants("actor") or ctx.wants("update"):
         if ctx.obs_shapes is None:
             env_mod.build_env(ctx, 1)  # the observation shapes of this preset's env
     if ctx.wants("actor"):
-        log.info("bench actor")
-        actor_mod.measure(ctx)
+        with clock("actor"):
+            actor_mod.measure(ctx)
     if ctx.wants("update"):
-        log.info("bench update")
-        update_mod.measure(ctx)
+        with clock("update"):
+            update_mod.measure(ctx)
 
     meta["machine"]["load_average_1m_end"] = _load()
     meta["duration_s"] = round(time.perf_counter() - started, 2)

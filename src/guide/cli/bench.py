@@ -4,7 +4,7 @@
                 [--only KEY,...] [--preset cpu] [--repeats 5] [--threads 2] [--list]
 
 ``--quick`` (about two minutes on 2 cores) uses sizes 64,256 (whole training iterations at
-16,64), 3 repeats and short loops; explicit options override it. ``--list`` prints the figure
+64), 3 repeats and short loops; explicit options override it. ``--list`` prints the figure
 keys. See docs/performance.md for what each figure means.
 """
 
