@@ -38,7 +38,12 @@ TINY = BenchConfig(
 
 @pytest.fixture(scope="module")
 def tiny() -> dict:
-    return run_benchmarks(TINY)
+    import torch
+
+    threads = torch.get_num_threads()
+    res = run_benchmarks(TINY)
+    assert torch.get_num_threads() == threads  # the run's thread setting does not leak
+    return res
 
 
 def _positive(x) -> bool:
@@ -59,7 +64,7 @@ def test_tiny_run_has_every_key_with_its_structure(tiny):
             assert all(_positive(v) for v in leaf.values()), (key, leaf)
     validate_results(tiny)
     meta = tiny["meta"]
-    assert meta["machine"]["torch_threads"] == 1
+    assert meta["machine"]["torch_threads"] == 1 and meta["depth_threads"] >= 1
     assert meta["sizes"] == [4] and meta["preset"] == "smoke"
     assert meta["machine"]["cpu_count"] >= 1 and meta["machine"]["cpu_model"]
 

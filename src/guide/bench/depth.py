@@ -31,6 +31,7 @@ def measure(ctx: RunContext, env: Any, n: int) -> None:
         renderer = DepthRenderer(
             env.cfg.camera, env.world, ctx.device, backend=backend, num_threads=threads
         )
+        ctx.meta["depth_threads"] = renderer.num_threads
         frames[backend] = renderer.render(pos, rot, tiles)
         t = ctx.timing(lambda r=renderer: r.render(pos, rot, tiles)).median_s
         seconds[backend] = t

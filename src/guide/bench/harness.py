@@ -506,6 +506,8 @@ class RunContext:
     """The env's observation shapes (set by the first env built)."""
     reward_groups: tuple[str, ...] = ("sparse", "dense")
     """The env's reward groups."""
+    meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Entries the figure modules add to ``meta`` (e.g. the depth threads actually used)."""
 
     def timing(self, fn: Callable[[], Any]) -> Timing:
         """:func:`time_call` with this run's repeats / warm-up / device sync."""
@@ -524,12 +526,6 @@ def run_benchmarks(cfg: BenchConfig) -> dict[str, Any]:
         ConfigError: unknown figure keys in ``cfg.only``, an unknown preset, or CUDA requested
             where it is not available.
     """
-    from guide.bench import actor as actor_mod
-    from guide.bench import depth as depth_mod
-    from guide.bench import env as env_mod
-    from guide.bench import locomotion as loco_mod
-    from guide.bench import train as train_mod
-    from guide.bench import update as update_mod
     from guide.config.base import override
     from guide.config.rl import get_train_config
 
@@ -539,8 +535,25 @@ def run_benchmarks(cfg: BenchConfig) -> dict[str, Any]:
         raise ConfigError("device cuda requested but torch.cuda.is_available() is False")
     train_cfg = get_train_config(cfg.preset)
     train_cfg = override(train_cfg, {"runner.device": str(device)})
+    threads_before = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+    try:
+        return _run(cfg, keys, device, train_cfg)
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _run(
+    cfg: BenchConfig, keys: tuple[str, ...], device: torch.device, train_cfg: Any
+) -> dict[str, Any]:
+    from guide.bench import actor as actor_mod
+    from guide.bench import depth as depth_mod
+    from guide.bench import env as env_mod
+    from guide.bench import locomotion as loco_mod
+    from guide.bench import train as train_mod
+    from guide.bench import update as update_mod
+
     started = time.perf_counter()
     meta: dict[str, Any] = {
         "schema": SCHEMA_VERSION,
@@ -609,6 +622,7 @@ def run_benchmarks(cfg: BenchConfig) -> dict[str, Any]:
     meta["machine"]["load_average_1m_end"] = _load()
     meta["duration_s"] = round(time.perf_counter() - started, 2)
     meta["notes"] = ctx.notes
+    meta.update(ctx.meta)
     out: dict[str, Any] = {"meta": meta}
     out.update(ctx.results)
     out["targets"] = evaluate_targets(ctx.results)

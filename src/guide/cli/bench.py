@@ -16,7 +16,6 @@ import logging
 
 from guide.bench import FIGURES, format_table, get_bench_config, run_benchmarks, save_results
 from guide.bench.harness import resolve_only
-from guide.config.base import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -76,10 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     changes = {k: v for k, v in changes.items() if v is not None}
     if args.sizes is not None and args.train_sizes is None:
         changes["train_sizes"] = None  # follow --sizes
-    try:
-        cfg = dataclasses.replace(cfg, device=args.device, only=only, **changes)
-    except ConfigError:
-        raise
+    cfg = dataclasses.replace(cfg, device=args.device, only=only, **changes)
     results = run_benchmarks(cfg)
     print(format_table(results))
     if args.json:
