@@ -205,3 +205,33 @@ def test_make_env_with_the_mujoco_backend():
     assert obs["prop_high"].shape == (2, 20, 46)
     assert torch.isfinite(obs["prop_high"]).all() and torch.isfinite(rewards["dense"]).all()
     torch.testing.assert_close(obs["prop_high"][:, -1], obs["prop_low"][:, -1])
+
+
+def test_roll_pitch_signs_from_gravity():
+    from guide.robot.mujoco_controller import gravity_to_roll_pitch
+
+    a = 0.3
+    # nose down by a: body x tilts towards -z, gravity in the body frame gains +x
+    pitch_down = torch.tensor([[np.sin(a), 0.0, -np.cos(a)]])
+    # left side up by a: gravity in the body frame gains -y
+    left_up = torch.tensor([[0.0, -np.sin(a), -np.cos(a)]])
+    r, p = gravity_to_roll_pitch(pitch_down.float())
+    assert abs(float(p) - a) < 1e-6 and abs(float(r)) < 1e-6
+    r, p = gravity_to_roll_pitch(left_up.float())
+    assert abs(float(r) - a) < 1e-6 and abs(float(p)) < 1e-6
+
+
+def test_standing_torques_match_the_static_load_model():
+    """At rest the servo torques carry the weight: sum of -J^T f over the legs, f = m g / 4."""
+    b = MujocoLocomotion(MujocoConfig().noiseless(), 1, "cpu", seed=0)
+    last = _run(b, torch.zeros(20, 1, 3))[-1]
+    q = last.frames[0, -1, PROPRIO_SLICES["q"]].double()
+    jac = kinematics.foot_jacobian_b(q)  # (4, 3, 3)
+    tau_static = -(lite3.TOTAL_MASS * lite3.GRAVITY / 4) * jac[:, 2, :].reshape(12)
+    tau = last.torques[0].double()
+    # knees and hips carry the load within 15 % of the static model (the legs' own weight and
+    # an uneven load split make up the rest)
+    knee = slice(2, 12, 3)
+    rel = (tau[knee] - tau_static[knee]).abs() / tau_static[knee].abs()
+    assert torch.all(rel < 0.15), (tau, tau_static)
+    assert float(tau.abs().max()) < 30.0
