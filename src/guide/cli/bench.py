@@ -35,7 +35,10 @@ def _int_list(text: str) -> tuple[int, ...]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="guide bench", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="guide bench",
+        description="Measure every hot path at several sizes; print a table, write JSON.",
+    )
     p.add_argument("--json", default=None, help="write the figures to this JSON file")
     p.add_argument("--sizes", type=_int_list, default=None, help="N values, e.g. 64,256,1024")
     p.add_argument("--train-sizes", type=_int_list, default=None,
