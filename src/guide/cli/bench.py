@@ -5,7 +5,8 @@
 
 ``--quick`` (about two minutes on 2 cores) uses sizes 64,256 (whole training iterations at
 64), 3 repeats and short loops; explicit options override it. ``--list`` prints the figure
-keys. See docs/performance.md for what each figure means.
+keys. With ``--device cuda`` the default sizes are 256,1024,2048. See docs/performance.md for
+what each figure means.
 """
 
 from __future__ import annotations
@@ -18,6 +19,9 @@ from guide.bench import FIGURES, format_table, get_bench_config, run_benchmarks,
 from guide.bench.harness import resolve_only
 
 log = logging.getLogger(__name__)
+
+CUDA_SIZES = (256, 1024, 2048)
+"""Default ``--sizes`` with ``--device cuda`` (the paper trains 2,048 envs on one GPU)."""
 
 
 def _int_list(text: str) -> tuple[int, ...]:
@@ -75,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         "depth_threads": args.depth_threads,
         "seed": args.seed,
     }
+    if args.device.startswith("cuda") and args.sizes is None and not args.quick:
+        changes["sizes"] = CUDA_SIZES  # the GPU path at paper scale
     changes = {k: v for k, v in changes.items() if v is not None}
     if args.sizes is not None and args.train_sizes is None:
         changes["train_sizes"] = None  # follow --sizes
