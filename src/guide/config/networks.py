@@ -52,7 +52,7 @@ class NetworkConfig:
     """Hidden widths of each value network's MLP over [vector features, map features]."""
     critic_vec_dim: int = 128
     """Width of each critic's privileged-vector encoder output."""
-    map_channels: tuple[int, ...] = (16, 32, 32)
+    map_channels: tuple[int, ...] = (8, 16, 32)
     """Channels of each critic's map CNN; the first layer is a stride-``map_stride`` patchify
     conv, the others 3x3 stride 2."""
     map_stride: int = 4
