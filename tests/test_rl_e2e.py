@@ -10,7 +10,7 @@ import torch
 from guide.cli.train import main as train_main
 from guide.config.base import ConfigError
 from guide.config.rl import TrainConfig
-from guide.rl.checkpoint import CheckpointError, load_checkpoint, load_policy
+from guide.rl.checkpoint import CheckpointError, load_checkpoint, load_policy, slim_checkpoint
 
 
 def test_train_resume_and_load_policy(tmp_path):
@@ -26,7 +26,9 @@ def test_train_resume_and_load_policy(tmp_path):
     # resume continues the same run (its config from the checkpoint) up to iteration 2
     assert train_main(["--resume", str(run / "last.pt"), "--iterations", "2"]) == 0
     assert load_checkpoint(run / "last.pt")["iteration"] == 2
-    model, cfg = load_policy(run / "last.pt", "cpu")
+    slim = slim_checkpoint(run / "last.pt", tmp_path / "policy.pt")
+    assert slim.stat().st_size < (run / "last.pt").stat().st_size
+    model, cfg = load_policy(slim, "cpu")
     assert isinstance(cfg, TrainConfig) and cfg.seed == 4 and cfg.preset == "smoke"
     assert not model.training
     obs_shapes = {k: tuple(v) for k, v in ckpt["meta"]["obs_shapes"].items()}

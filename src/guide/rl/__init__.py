@@ -1,0 +1,39 @@
+"""Recurrent PPO with Multi-Critic advantages and spatial-anchor supervision.
+
+Sees only the env protocol (``reset`` / ``step`` / ``reward_groups`` / ``obs_shapes``) and the
+actor-critic API of :class:`guide.networks.GuideActorCritic`.
+
+- :mod:`guide.rl.storage`: :class:`RolloutStorage` (T x N, whole-sequence mini-batches).
+- :mod:`guide.rl.gae`: :func:`compute_gae` (per group, timeout bootstrap),
+  :func:`combine_advantages` (``normalize(sum_k w_k A^k)``).
+- :mod:`guide.rl.ppo`: :class:`PPO` (clipped surrogate, summed value loss, entropy, anchor loss,
+  adaptive LR, gradient clip, NaN guard).
+- :mod:`guide.rl.runner`: :class:`Runner` (rollouts, logging, checkpoints, signals).
+- :mod:`guide.rl.checkpoint`: atomic checkpoints, :func:`load_policy` (eval / deploy).
+- :mod:`guide.rl.distributed`: torchrun scale-out (:class:`DistContext`).
+- :mod:`guide.rl.factory`: :func:`make_runner` from a ``TrainConfig``.
+"""
+
+from guide.rl.checkpoint import CheckpointError, load_checkpoint, load_policy, slim_checkpoint
+from guide.rl.distributed import DistContext, init_distributed
+from guide.rl.gae import combine_advantages, compute_gae
+from guide.rl.ppo import PPO, NonFiniteLossError
+from guide.rl.runner import Runner, TrainingStopped
+from guide.rl.storage import MiniBatch, RolloutStorage
+
+__all__ = [
+    "PPO",
+    "CheckpointError",
+    "DistContext",
+    "MiniBatch",
+    "NonFiniteLossError",
+    "RolloutStorage",
+    "Runner",
+    "TrainingStopped",
+    "combine_advantages",
+    "compute_gae",
+    "init_distributed",
+    "load_checkpoint",
+    "load_policy",
+    "slim_checkpoint",
+]

@@ -31,6 +31,7 @@ __all__ = [
     "load_checkpoint",
     "load_policy",
     "restore_rng",
+    "slim_checkpoint",
 ]
 
 FORMAT_VERSION = 1
@@ -197,6 +198,19 @@ def check_model(state_dict: Mapping[str, torch.Tensor], model: nn.Module) -> Non
             )
         lines.extend(shapes[:8])
         raise CheckpointError("checkpoint holds another architecture:\n  " + "\n  ".join(lines))
+
+
+def slim_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Write a small copy of checkpoint ``src`` to ``dst`` (atomically): the same weights,
+    optimizer state, config, git hash and RNG of rank 0, without the per-rank carried state
+    (current observations, recurrent state, env state), which dominates at 2,048 envs.
+
+    The copy is what to ship or commit: :func:`load_policy` reads it, and ``--resume`` from it
+    restores weights, optimizer and iteration (the envs restart from ``reset()``)."""
+    ckpt = load_checkpoint(src)
+    ckpt["ranks"] = []
+    ckpt.setdefault("meta", {})["slim"] = True
+    return atomic_save(ckpt, dst)
 
 
 def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu"):
