@@ -417,3 +417,13 @@ def test_goal_fields_distances_and_spawn_sampling():
     goal_ids, spawn = gf.sample(torch.tensor([1, 1]), 50.0, 60.0, gen)
     geo = gf.geo[goal_ids, (spawn[:, 1] / 0.1).long(), (spawn[:, 0] / 0.1).long()].float()
     assert torch.all(geo >= 0.5) and torch.all(torch.isfinite(geo))
+
+
+def test_spawns_leave_room_to_turn_in_place():
+    # (with only the terrain's 0.35 m clearance, 11 collisions happen here)
+    env = make_env("smoke", num_envs=64, seed=6)
+    assert env.cfg.spawn_clearance > 0.357  # footprint circumradius (0.31, 0.18) + margin
+    for _ in range(6):
+        _, _, _, _, extras = env.step(torch.tensor([[0.0, 0.0, 0.8]]).repeat(64, 1))
+        assert not bool(env.last_collided.any())
+    assert float(extras["terms"]["collision"].sum()) == 0.0

@@ -9,6 +9,7 @@ policy step of ``EnvConfig.step_dt`` = 0.1 s.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from guide.config.base import ConfigError, select
 from guide.config.mujoco import MujocoConfig
@@ -219,6 +220,10 @@ class EnvConfig:
     """... continuously for this long [s] (``T_hold``)."""
     terminate_on_success: bool = True
     """End the episode at success (training); False keeps it running (e.g. halt-rule evals)."""
+    spawn_margin: float = 0.05
+    """Spawns and goals keep the locomotion footprint's circumradius plus this from every
+    obstacle [m], so the robot can turn in place where it starts and ends (see
+    :attr:`spawn_clearance`)."""
     explore_radius: float = 1.0
     """Critic map cells within this distance of the base are marked explored [m]."""
     goals_per_tile: int = 32
@@ -243,6 +248,14 @@ class EnvConfig:
     def prop_high_frames(self) -> int:
         """Length of the 200 Hz proprio history ``prop_high``: one policy step (20 frames)."""
         return self.locomotion.substeps
+
+    @property
+    def spawn_clearance(self) -> float:
+        """Clearance of spawn and goal points from obstacles [m]: the larger of the terrain's
+        ``spawn_clearance`` and the footprint circumradius plus ``spawn_margin``."""
+        x0, x1 = self.locomotion.footprint_x
+        reach = math.hypot(max(abs(x0), abs(x1)), self.locomotion.footprint_half_width)
+        return max(self.terrain.spawn_clearance, reach + self.spawn_margin)
 
     @property
     def max_episode_steps(self) -> int:

@@ -58,19 +58,26 @@ def sample_episodes(
     distance: tuple[float, float],
     seed: int = 0,
     terrain_cfg: object | None = None,
+    clearance: float | None = None,
 ) -> list[EpisodeSpec]:
     """Draw ``per_layout`` spawn/goal pairs on each layout of ``layout_seeds``.
 
-    Spawn and goal are free with footprint clearance and mutually reachable at a geodesic
-    distance in ``distance = (min, max)`` [m] (``Layout.sample_spawn_goal``); yaws are uniform.
-    The same arguments give the same list. Layouts are ordered by seed, pairs by draw.
+    Spawn and goal are free, ``clearance`` [m] from every obstacle (default: the env's
+    ``EnvConfig().spawn_clearance``, room for the footprint to turn in place) and mutually
+    reachable at a geodesic distance in ``distance = (min, max)`` [m]
+    (``Layout.sample_spawn_goal``); yaws are uniform. The same arguments give the same list.
+    Layouts are ordered by seed, pairs by draw.
     """
-    from guide.envs.world import make_layout
+    from guide.config.env import EnvConfig
+    from guide.envs.world import make_layout, with_clearance
+
+    if clearance is None:
+        clearance = EnvConfig().spawn_clearance
 
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), len(layout_seeds), per_layout]))
     out: list[EpisodeSpec] = []
     for layout_seed in layout_seeds:
-        layout = make_layout(kind, level, int(layout_seed), terrain_cfg)
+        layout = with_clearance(make_layout(kind, level, int(layout_seed), terrain_cfg), clearance)
         pairs = layout.sample_spawn_goal(rng, per_layout, distance[0], distance[1])
         yaws = rng.uniform(-math.pi, math.pi, size=(per_layout, 2))
         for k in range(per_layout):

@@ -139,7 +139,13 @@ class NavEnv:
         if self._episodes is None:
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, 11]))
             self.goals = GoalFields.for_tiles(
-                self.world.layouts, cfg.goals_per_tile, rng, FIELD_RESOLUTION, radius, dev
+                self.world.layouts,
+                cfg.goals_per_tile,
+                rng,
+                FIELD_RESOLUTION,
+                radius,
+                dev,
+                clearance=cfg.spawn_clearance,
             )
         else:
             self.goals = GoalFields.for_goals(
@@ -149,6 +155,7 @@ class NavEnv:
                 FIELD_RESOLUTION,
                 radius,
                 dev,
+                clearance=cfg.spawn_clearance,
             )
         self.tile = torch.zeros(n, dtype=torch.long, device=dev)
         self.collision = CollisionMap.from_world(self.world, self.tile)
@@ -213,6 +220,7 @@ class NavEnv:
         self.lin_vel_b = zeros(n, 3)
         self.foot_contacts = torch.ones((n, 4), dtype=torch.bool, device=dev)
         self.reachable = zeros(n, dtype=torch.bool)
+        self.last_collided = zeros(n, dtype=torch.bool)  # the body touched a wall last step
         self._success = zeros(n, dtype=torch.bool)
         self.reached = zeros(n, dtype=torch.bool)  # success seen this episode
         self.arrival_steps = zeros(n, dtype=torch.long)  # step of the first success
@@ -348,6 +356,7 @@ class NavEnv:
         self.hold_steps[ids] = 0
         self.path_length[ids] = 0.0
         self.any_collision[ids] = False
+        self.last_collided[ids] = False
         self.reached[ids] = False
         self.arrival_steps[ids] = 0
         for g in REWARD_GROUPS:
@@ -493,6 +502,7 @@ class NavEnv:
         self.path_length += torch.linalg.vector_norm(xy_l - self._prev_xy_l, dim=-1)
         self._prev_xy_l = xy_l
         self.any_collision |= ctx.collided
+        self.last_collided = ctx.collided.clone()
         self.reachable = reachable
         self._success = success & ~fell
         first = self._success & ~self.reached
@@ -652,7 +662,7 @@ class NavEnv:
         "hold_steps", "d_euc0", "d_euc_best", "d_euc", "d_cell0", "d_cell_best", "d_cell",
         "explored", "active", "episode_index", "path_length", "min_distance", "any_collision",
         "_prev_xy_l", "base_pos_w", "base_rot_w", "base_yaw", "lin_vel_b", "foot_contacts",
-        "reachable", "_success", "reached", "arrival_steps",
+        "reachable", "_success", "reached", "arrival_steps", "last_collided",
     )  # fmt: skip
 
     def state_dict(self) -> dict[str, Any]:

@@ -80,6 +80,8 @@ class RouteFollower:
         g = env.goal_l[:, :2] - xy
         gx, gy = c * g[:, 0] + s * g[:, 1], -s * g[:, 0] + c * g[:, 1]
         heading_err = wrap_angle(env.goal_l[:, 2] - yaw)
+        # after touching a wall: back off while turning towards the route
+        vx = torch.where(env.last_collided, torch.full_like(vx, -0.3), vx)
         vx = torch.where(at_goal, 1.5 * gx, vx)
         vy = torch.where(at_goal, 1.5 * gy, torch.zeros_like(vx))
         wz = torch.where(at_goal, 1.5 * heading_err, wz)

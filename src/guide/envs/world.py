@@ -35,6 +35,23 @@ def tile_seed(run_seed: int, row: int, column: int, columns: int) -> int:
     return (int(run_seed) % 100_000) * 10_000 + row * columns + column
 
 
+def _candidates(lay: Layout, radius: float, clearance: float, resolution: float) -> np.ndarray:
+    """``(H, W) bool`` cells free for the footprint (``radius``) with ``clearance`` [m] from
+    every obstacle (and at least the terrain's own ``spawn_clearance``)."""
+    need = max(lay.config.spawn_clearance, clearance, radius)
+    free = lay.free_mask(radius, resolution)
+    return free & (lay.clearance(resolution) >= need - 1e-6)
+
+
+def with_clearance(layout: Layout, clearance: float) -> Layout:
+    """The same layout (shared maps and caches) whose spawn/goal sampling keeps ``clearance``
+    [m] from obstacles (``Layout.sample_spawn_goal`` reads ``config.spawn_clearance``)."""
+    if clearance <= layout.config.spawn_clearance:
+        return layout
+    cfg = dataclasses.replace(layout.config, spawn_clearance=float(clearance))
+    return dataclasses.replace(layout, config=cfg)
+
+
 #: Spawns are drawn on every SPAWN_STRIDE-th cell of the field grid (0.2 m apart at 0.1 m).
 SPAWN_STRIDE = 2
 
@@ -59,8 +76,9 @@ class GoalFields:
         goal_tile: (G,) tile of each goal.
         goal_xy: (G, 2) tile-local goal positions [m].
         resolution: field cell [m] (a multiple of the layouts' 0.05 m).
-        radius: footprint radius for inflation and clearance [m].
+        radius: footprint radius of the geodesic inflation [m].
         device: torch device of the tensors.
+        clearance: spawn (and training goal) clearance from obstacles [m] (>= ``radius``).
     """
 
     def __init__(
@@ -71,11 +89,13 @@ class GoalFields:
         resolution: float,
         radius: float,
         device: Any,
+        clearance: float = 0.0,
     ) -> None:
         import torch
 
         self.resolution = float(resolution)
         self.radius = float(radius)
+        self.clearance = max(float(clearance), self.radius)
         self.device = torch.device(device)
         goal_tile = np.asarray(goal_tile, dtype=np.int64)
         goal_xy = np.asarray(goal_xy, dtype=np.float64).reshape(-1, 2)
@@ -91,11 +111,7 @@ class GoalFields:
         self.goal_tile = torch.as_tensor(goal_tile, device=self.device)
         self.goal_xy = torch.as_tensor(goal_xy, dtype=torch.float32, device=self.device)
         # spawn candidates: free for the footprint with spawn clearance
-        cand = []
-        for lay in layouts:
-            need = max(lay.config.spawn_clearance, self.radius)
-            free = lay.free_mask(self.radius, self.resolution)
-            cand.append(free & (lay.clearance(self.resolution) >= need - 1e-6))
+        cand = [_candidates(lay, self.radius, self.clearance, self.resolution) for lay in layouts]
         self.candidates = torch.from_numpy(np.stack(cand)).to(self.device)
         # spawn lattice: every SPAWN_STRIDE-th cell (0.2 m at 0.1 m fields); per goal, the lattice
         # cells that are spawn candidates of its tile and reach the goal, and their distances
@@ -140,6 +156,7 @@ class GoalFields:
         resolution: float,
         radius: float,
         device: Any,
+        clearance: float = 0.0,
     ) -> GoalFields:
         """``goals_per_tile`` goals drawn uniformly among each tile's spawn candidates;
         goal ``t * goals_per_tile + k`` is the ``k``-th goal of tile ``t``."""
@@ -147,15 +164,21 @@ class GoalFields:
             raise ValueError(f"goals_per_tile must be >= 1, got {goals_per_tile}")
         tiles, xys = [], []
         for t, lay in enumerate(layouts):
-            need = max(lay.config.spawn_clearance, radius)
-            cand = lay.free_mask(radius, resolution) & (lay.clearance(resolution) >= need - 1e-6)
-            cells = np.argwhere(cand)
+            cells = np.argwhere(_candidates(lay, radius, max(clearance, radius), resolution))
             if len(cells) == 0:
                 raise ValueError(f"tile {t} ({lay.kind}, seed {lay.seed}) has no free goal cell")
             pick = cells[rng.integers(len(cells), size=goals_per_tile)]
             xys.append(lay.cell_center(pick, resolution))
             tiles.append(np.full(goals_per_tile, t))
-        out = cls(layouts, np.concatenate(tiles), np.concatenate(xys), resolution, radius, device)
+        out = cls(
+            layouts,
+            np.concatenate(tiles),
+            np.concatenate(xys),
+            resolution,
+            radius,
+            device,
+            clearance,
+        )
         out.goals_per_tile = int(goals_per_tile)
         return out
 
@@ -168,9 +191,18 @@ class GoalFields:
         resolution: float,
         radius: float,
         device: Any,
+        clearance: float = 0.0,
     ) -> GoalFields:
         """One goal per given (tile, xy), in order (fixed episodes: goal id = episode index)."""
-        return cls(layouts, np.asarray(goal_tile), np.asarray(goal_xy), resolution, radius, device)
+        return cls(
+            layouts,
+            np.asarray(goal_tile),
+            np.asarray(goal_xy),
+            resolution,
+            radius,
+            device,
+            clearance,
+        )
 
     @property
     def num_goals(self) -> int:
