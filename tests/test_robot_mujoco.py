@@ -235,3 +235,16 @@ def test_standing_torques_match_the_static_load_model():
     rel = (tau[knee] - tau_static[knee]).abs() / tau_static[knee].abs()
     assert torch.all(rel < 0.15), (tau, tau_static)
     assert float(tau.abs().max()) < 30.0
+
+
+def test_state_dict_resumes_exactly():
+    cmd = torch.tensor([[0.5, 0.1, 0.3], [0.0, -0.2, -0.4]]).expand(4, 2, 3)
+    a = MujocoLocomotion(None, 2, "cpu", seed=3)
+    _run(a, cmd)
+    state = a.state_dict()
+    first = _run(a, cmd)
+    b = MujocoLocomotion(None, 2, "cpu", seed=99)
+    b.load_state_dict(state)
+    second = _run(b, cmd)
+    for x, y in zip(first, second):
+        assert torch.equal(x.frames, y.frames) and torch.equal(x.base_pos_w, y.base_pos_w)

@@ -15,6 +15,7 @@ and the walls (a contact sensor); a fall is a tilt beyond ``cfg.fall_tilt``, a b
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from importlib import resources
 from typing import Any
@@ -371,6 +372,53 @@ class MujocoLocomotion:
             return
         z = torch.randn(frames.shape, generator=self._gen, dtype=torch.float64).numpy()
         frames += sigma * z
+
+    # ------------------------------------------------------------------------------------------
+    _PHYSICS_FIELDS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time")
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume bit-exactly: the MuJoCo state of every env (positions,
+        velocities, controls, solver warm start, time), the controller's gait state, stance
+        targets and integrators, the last readings, the tile of each env and the generator."""
+        c = self.controller
+        return {
+            "physics": {f: self.batch.bind(f).copy() for f in self._PHYSICS_FIELDS},
+            "tile": self._tile.copy(),
+            "gait": {f.name: getattr(c.state, f.name).clone() for f in dataclasses.fields(c.state)},
+            "controller": {k: getattr(c, k).clone() for k in ("foot", "swing", "v_int", "w_int")},
+            "q_target": self.q_target.clone(),
+            "cmd_prev": self.cmd_prev.clone(),
+            "readings": {
+                "torques": self._torques.copy(),
+                "qacc": self._qacc.copy(),
+                "touch": self._touch.copy(),
+            },
+            "generator": self._gen.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` of a backend with the same config and ``num_envs``."""
+        tile = np.asarray(state["tile"], np.int64)
+        if tile.shape != (self.num_envs,):
+            raise ValueError(f"state is for {tile.shape[0]} envs, this backend has {self.num_envs}")
+        if not np.array_equal(tile, self._tile):
+            self._tile = tile.copy()
+            self._apply_models()
+        for f in self._PHYSICS_FIELDS:
+            self.batch.bind(f)[:] = state["physics"][f]
+        self.batch.forward()  # derived quantities; it overwrites the warm start, so set it again
+        self.batch.bind("qacc_warmstart")[:] = state["physics"]["qacc_warmstart"]
+        c = self.controller
+        for k, v in state["gait"].items():
+            getattr(c.state, k).copy_(v)
+        for k, v in state["controller"].items():
+            getattr(c, k).copy_(v)
+        self.q_target = state["q_target"].clone()
+        self.cmd_prev = state["cmd_prev"].clone()
+        self._torques = state["readings"]["torques"].copy()
+        self._qacc = state["readings"]["qacc"].copy()
+        self._touch = state["readings"]["touch"].copy()
+        self._gen.set_state(state["generator"])
 
     @property
     def base_pos_w(self) -> torch.Tensor:
