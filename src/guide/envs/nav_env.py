@@ -41,7 +41,7 @@ from guide.terrain import build_world
 
 log = logging.getLogger(__name__)
 
-#: Resolution of the per-env cell-distance field [m] (the 0.05 m occupancy pooled x2).
+#: Resolution of the goal distance fields [m] (the 0.05 m occupancy pooled x2).
 FIELD_RESOLUTION = 0.1
 
 
@@ -58,6 +58,14 @@ class NavEnv:
     Attributes:
         num_envs, device, obs_shapes {key: shape without N}, step_dt (0.1 s),
         max_episode_steps (600), reward_groups ("sparse", "dense").
+
+    Privileged state (read-only for baselines, evaluation and plots; all ``(N, ...)``):
+        ``tile`` (long), ``world`` (``TerrainWorld``), ``spawn_l`` / ``goal_l`` tile-local
+        ``[x, y, yaw]``, ``base_pos_w`` (N, 3), ``base_rot_w`` (N, 3, 3), ``base_yaw``,
+        ``lin_vel_b``, ``foot_contacts``, ``cmd`` (filtered command), ``a_max``, ``da_max``,
+        ``episode_steps``, ``d_euc`` / ``d_euc_best`` / ``d_euc0`` and the cell-distance
+        counterparts, ``last_collided``, ``reached``; fixed-episode mode: ``active``,
+        ``episode_index``, ``num_fixed_episodes``, ``episodes_finished``.
     """
 
     reward_groups: tuple[str, ...] = REWARD_GROUPS
