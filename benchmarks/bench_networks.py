@@ -29,6 +29,7 @@ import platform
 import time
 
 import torch
+from torch.utils import flop_counter
 from torch.utils.flop_counter import FlopCounterMode
 
 from guide.config.networks import NETWORK_PRESETS
@@ -105,8 +106,28 @@ def update_step(model: GuideActorCritic, obs, state0, done, actions, reencode: b
     loss.backward()
 
 
+def _sdpa_cpu_flop(query_shape, key_shape, value_shape, *args, out_shape=None, **kwargs) -> int:
+    return flop_counter.sdpa_flop_count(query_shape, key_shape, value_shape)
+
+
+def _sdpa_cpu_backward_flop(
+    grad_out_shape, query_shape, key_shape, value_shape, *args, out_shape=None, **kwargs
+) -> int:
+    return flop_counter.sdpa_backward_flop_count(
+        grad_out_shape, query_shape, key_shape, value_shape
+    )
+
+
+# torch's FlopCounterMode has no formula for the CPU flash-attention kernels: add the standard one
+_CPU_SDPA = {
+    torch.ops.aten._scaled_dot_product_flash_attention_for_cpu: _sdpa_cpu_flop,
+    torch.ops.aten._scaled_dot_product_flash_attention_for_cpu_backward: _sdpa_cpu_backward_flop,
+}
+
+
 def count_flops(fn) -> int:
-    fc = FlopCounterMode(display=False)
+    """FLOPs of ``fn()`` by ``FlopCounterMode`` (plus the CPU attention kernels)."""
+    fc = FlopCounterMode(display=False, custom_mapping=_CPU_SDPA)
     with fc:
         fn()
     return fc.get_total_flops()
