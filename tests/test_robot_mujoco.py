@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import types
 
 import mujoco
@@ -194,17 +195,28 @@ def test_each_env_runs_on_its_own_tile_and_follows_env_tile_on_reset():
     assert float(torch.stack([s.base_pos_w[1, 0] for s in out]).max()) < 0.8
 
 
-def test_make_env_with_the_mujoco_backend():
+def test_make_env_with_the_mujoco_backend_and_exact_resume():
     from guide.envs import make_env
 
     env = make_env("smoke", num_envs=2, seed=0, locomotion_backend="mujoco")
     assert isinstance(env.locomotion, MujocoLocomotion)
-    obs = env.reset()
+    env.reset()
+    act = torch.tensor([[0.4, 0.0, 0.2], [0.3, 0.1, -0.2]])
     for _ in range(3):
-        obs, rewards, terminated, truncated, extras = env.step(torch.tensor([[0.4, 0, 0.2]] * 2))
+        obs, rewards, terminated, truncated, extras = env.step(act)
     assert obs["prop_high"].shape == (2, 20, 46)
     assert torch.isfinite(obs["prop_high"]).all() and torch.isfinite(rewards["dense"]).all()
     torch.testing.assert_close(obs["prop_high"][:, -1], obs["prop_low"][:, -1])
+    buf = io.BytesIO()
+    torch.save(env.state_dict(), buf)
+    buf.seek(0)
+    other = make_env("smoke", num_envs=2, seed=0, locomotion_backend="mujoco")
+    other.reset()
+    other.load_state_dict(torch.load(buf, weights_only=True))
+    for _ in range(2):
+        oa, ob = env.step(act)[0], other.step(act)[0]
+        for key in oa:
+            assert torch.equal(oa[key], ob[key]), key
 
 
 def test_roll_pitch_signs_from_gravity():
@@ -243,8 +255,11 @@ def test_state_dict_resumes_exactly():
     _run(a, cmd)
     state = a.state_dict()
     first = _run(a, cmd)
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    buf.seek(0)
     b = MujocoLocomotion(None, 2, "cpu", seed=99)
-    b.load_state_dict(state)
+    b.load_state_dict(torch.load(buf, weights_only=True))
     second = _run(b, cmd)
     for x, y in zip(first, second):
         assert torch.equal(x.frames, y.frames) and torch.equal(x.base_pos_w, y.base_pos_w)

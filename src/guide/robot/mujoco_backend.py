@@ -10,7 +10,9 @@ Physics runs in ``mujoco.batch.Batch`` (one persistent MjData per env, stepped o
 models share one MjData layout), and every env runs on the model of its tile
 (``Batch.set_models``), in world coordinates. Collisions are MuJoCo contacts between the robot
 and the walls (a contact sensor); a fall is a tilt beyond ``cfg.fall_tilt``, a base lower than
-``cfg.fall_height`` or the torso touching the floor.
+``cfg.fall_height`` or the torso touching the floor. Frames carry white encoder / IMU noise of
+the surrogate's size (``cfg.*_noise``). Depth is not rendered here: the env ray-casts the same
+terrain mesh with Warp from the base pose this backend returns.
 """
 
 from __future__ import annotations
@@ -194,6 +196,7 @@ class MujocoLocomotion:
                 mask = np.asarray(self.world.box_tile) == tile
                 boxes = np.asarray(self.world.boxes_w, np.float64)[mask]
             self._models[tile] = build_model(self.cfg, boxes, self._n_boxes)
+            log.debug("compiled the MuJoCo model of tile %d (%d boxes)", tile, self._n_boxes)
         return self._models[tile]
 
     def _apply_models(self) -> None:
@@ -379,35 +382,39 @@ class MujocoLocomotion:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume bit-exactly: the MuJoCo state of every env (positions,
         velocities, controls, solver warm start, time), the controller's gait state, stance
-        targets and integrators, the last readings, the tile of each env and the generator."""
+        targets and integrators, the last readings, the tile of each env and the generator.
+        Only torch tensors (CPU), so ``torch.load(weights_only=True)`` reads it back."""
         c = self.controller
         return {
-            "physics": {f: self.batch.bind(f).copy() for f in self._PHYSICS_FIELDS},
-            "tile": self._tile.copy(),
+            "physics": {
+                f: torch.from_numpy(self.batch.bind(f).copy()) for f in self._PHYSICS_FIELDS
+            },
+            "tile": torch.from_numpy(self._tile.copy()),
             "gait": {f.name: getattr(c.state, f.name).clone() for f in dataclasses.fields(c.state)},
             "controller": {k: getattr(c, k).clone() for k in ("foot", "swing", "v_int", "w_int")},
             "q_target": self.q_target.clone(),
             "cmd_prev": self.cmd_prev.clone(),
             "readings": {
-                "torques": self._torques.copy(),
-                "qacc": self._qacc.copy(),
-                "touch": self._touch.copy(),
+                "torques": torch.from_numpy(self._torques.copy()),
+                "qacc": torch.from_numpy(self._qacc.copy()),
+                "touch": torch.from_numpy(self._touch.copy()),
             },
             "generator": self._gen.get_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict` of a backend with the same config and ``num_envs``."""
-        tile = np.asarray(state["tile"], np.int64)
+        tile = state["tile"].cpu().numpy().astype(np.int64)
         if tile.shape != (self.num_envs,):
             raise ValueError(f"state is for {tile.shape[0]} envs, this backend has {self.num_envs}")
         if not np.array_equal(tile, self._tile):
             self._tile = tile.copy()
             self._apply_models()
+        physics = {f: state["physics"][f].cpu().numpy() for f in self._PHYSICS_FIELDS}
         for f in self._PHYSICS_FIELDS:
-            self.batch.bind(f)[:] = state["physics"][f]
+            self.batch.bind(f)[:] = physics[f]
         self.batch.forward()  # derived quantities; it overwrites the warm start, so set it again
-        self.batch.bind("qacc_warmstart")[:] = state["physics"]["qacc_warmstart"]
+        self.batch.bind("qacc_warmstart")[:] = physics["qacc_warmstart"]
         c = self.controller
         for k, v in state["gait"].items():
             getattr(c.state, k).copy_(v)
@@ -415,9 +422,9 @@ class MujocoLocomotion:
             getattr(c, k).copy_(v)
         self.q_target = state["q_target"].clone()
         self.cmd_prev = state["cmd_prev"].clone()
-        self._torques = state["readings"]["torques"].copy()
-        self._qacc = state["readings"]["qacc"].copy()
-        self._touch = state["readings"]["touch"].copy()
+        self._torques = state["readings"]["torques"].cpu().numpy().copy()
+        self._qacc = state["readings"]["qacc"].cpu().numpy().copy()
+        self._touch = state["readings"]["touch"].cpu().numpy().copy()
         self._gen.set_state(state["generator"])
 
     @property
