@@ -13,6 +13,7 @@ from guide.config.base import ConfigError
 from guide.config.rl import PPOConfig, RunnerConfig
 from guide.rl.checkpoint import CheckpointError, load_checkpoint
 from guide.rl.gae import combine_advantages, compute_gae
+from guide.rl.normalizer import ValueNormalizer
 from guide.rl.ppo import gaussian_kl
 from guide.rl.runner import Runner, TrainingStopped
 from test_rl_dummies import DummyEnv, TinyPolicy, TinyPolicyGen, small_cfgs
@@ -142,7 +143,7 @@ def test_storage_replay_reproduces_collection_log_probs():
     assert st.dones.any() and st.done_prev[0].all()  # episodes end inside the rollout
     ev = run.model.evaluate(st.obs, st.state0, st.done_prev)
     torch.testing.assert_close(ev.log_prob(st.actions), st.log_probs)
-    torch.testing.assert_close(ev.values, st.values)
+    torch.testing.assert_close(run.ppo.values_from_model(ev.values), st.values)
 
 
 def test_ppo_update_trains_and_adapts_lr():
@@ -309,3 +310,21 @@ def test_sigterm_finishes_the_iteration_and_saves(tmp_path):
     assert len(hist) == 1 and run.stop_requested
     assert load_checkpoint(tmp_path / "r" / "last.pt")["iteration"] == 1
     assert signal.getsignal(signal.SIGTERM) is before  # handlers restored
+
+
+def test_value_normalizer_matches_batch_moments():
+    g = torch.Generator().manual_seed(4)
+    a = torch.randn(36, 8, 2, generator=g) * torch.tensor([1.0, 300.0]) + torch.tensor(
+        [0.1, -500.0]
+    )
+    b = torch.randn(36, 5, 2, generator=g) * torch.tensor([2.0, 100.0])
+    norm = ValueNormalizer(2, "cpu")
+    norm.update(a)
+    norm.update(b)
+    ref = torch.cat([a.reshape(-1, 2), b.reshape(-1, 2)]).double()
+    torch.testing.assert_close(norm.mean, ref.mean(0))
+    torch.testing.assert_close(norm.var, ref.var(0, unbiased=False))
+    x = torch.randn(3, 2)
+    torch.testing.assert_close(norm.denormalize(norm.normalize(x)), x, atol=1e-4, rtol=1e-5)
+    z = norm.normalize(ref.float())
+    assert z.mean(0).abs().max() < 1e-4 and (z.std(0, unbiased=False) - 1).abs().max() < 1e-4

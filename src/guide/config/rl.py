@@ -33,6 +33,9 @@ class PPOConfig:
     """Entropy bonus coefficient."""
     value_coef: float = 1.0
     """Coefficient of the value loss (summed over the reward groups)."""
+    normalize_values: bool = True
+    """Critics predict returns normalised by running per-group mean / std (the dense returns
+    are O(100-1000), the sparse ones O(1)); GAE and advantages stay in reward units."""
     clip_value_loss: bool = False
     """Clip each value prediction to within ``clip`` of its collection value (rsl_rl's default
     is on). Off here: the dense returns are O(100) (progress 60, collision -50 per step), and a

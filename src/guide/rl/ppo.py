@@ -24,6 +24,7 @@ from torch import Tensor, nn
 
 from guide.config.rl import PPOConfig
 from guide.rl.distributed import DistContext
+from guide.rl.normalizer import ValueNormalizer
 from guide.rl.storage import MiniBatch, RolloutStorage
 
 __all__ = ["PPO", "NonFiniteLossError", "action_std", "gaussian_kl", "sequence_log_prob"]
@@ -116,6 +117,9 @@ class PPO:
         self.dist = dist_ctx or DistContext()
         self.learning_rate = cfg.learning_rate
         self.optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
+        self.value_norm: ValueNormalizer | None = None
+        if cfg.normalize_values:
+            self.value_norm = ValueNormalizer(len(group_weights), group_weights.device)
         critic = getattr(model, "critic", None)
         self._critic_ids: set[int] | None = None
         if cfg.separate_critic_grad_clip and isinstance(critic, nn.Module):
@@ -138,6 +142,10 @@ class PPO:
         elif 0.0 < kl < 0.5 * c.desired_kl:
             lr = min(c.lr_max, lr * c.lr_factor)
         self._set_lr(lr)
+
+    def values_from_model(self, raw: Tensor) -> Tensor:
+        """Critic outputs ``(..., G)`` in reward units (de-normalised when values are)."""
+        return raw if self.value_norm is None else self.value_norm.denormalize(raw)
 
     def compute_advantages(self, storage: RolloutStorage, last_values: Tensor) -> None:
         """Per-group GAE and the combined advantage (global statistics across ranks)."""
@@ -162,6 +170,9 @@ class PPO:
         params = [p for p in self.model.parameters() if p.requires_grad]
         sums: dict[str, float] = {}
         n_batches = 0
+        norm = self.value_norm
+        if norm is not None:  # statistics of this rollout's returns, before fitting them
+            norm.update(storage.returns, self.dist.all_reduce_sum if self.dist.enabled else None)
         self.model.train()
         for i, mb in enumerate(storage.mini_batches(c.num_mini_batches, c.num_epochs, generator)):
             epoch, batch = divmod(i, c.num_mini_batches)
@@ -179,12 +190,15 @@ class PPO:
                 ratio * adv, ratio.clamp(1.0 - c.clip, 1.0 + c.clip) * adv
             ).mean()
 
-            values = out.values  # (T, B, G)
+            values = out.values  # (T, B, G), normalised when value_norm is on
+            returns, old_values = mb.returns, mb.old_values
+            if norm is not None:
+                returns, old_values = norm.normalize(returns), norm.normalize(old_values)
             if c.clip_value_loss:
-                clipped = mb.old_values + (values - mb.old_values).clamp(-c.clip, c.clip)
-                v_err = torch.max((values - mb.returns).square(), (clipped - mb.returns).square())
+                clipped = old_values + (values - old_values).clamp(-c.clip, c.clip)
+                v_err = torch.max((values - returns).square(), (clipped - returns).square())
             else:
-                v_err = (values - mb.returns).square()
+                v_err = (values - returns).square()
             value_per_group = v_err.mean(dim=(0, 1))  # (G,)
             value_loss = value_per_group.sum()
             entropy = out.entropy.mean()
@@ -258,4 +272,8 @@ class PPO:
             n_batches += 1
         result = {k: v / max(n_batches, 1) for k, v in sums.items()}
         result["policy/learning_rate"] = self.learning_rate
+        if norm is not None:
+            for name, m, sd in zip(self.group_names, norm.mean.tolist(), norm.std.tolist()):
+                result[f"value/return_mean_{name}"] = m
+                result[f"value/return_std_{name}"] = sd
         return result

@@ -196,7 +196,7 @@ class Runner:
                 out = self.model.act(obs, self.state, generator=self.action_generator)
             else:
                 out = self.model.act(obs, self.state)
-            values = self.model.value(obs)
+            values = self.ppo.values_from_model(self.model.value(obs))
             t0 = time.perf_counter()
             next_obs, rewards, terminated, truncated, extras = self.env.step(out.action)
             env_time += time.perf_counter() - t0
@@ -246,7 +246,7 @@ class Runner:
             raise NonFiniteLossError(
                 f"non-finite rewards in group(s) {', '.join(bad) or '?'} from the env"
             )
-        last_values = self.model.value(self.obs)
+        last_values = self.ppo.values_from_model(self.model.value(self.obs))
         self.ppo.compute_advantages(st, last_values)
         collect_s = time.perf_counter() - t_start
         stats = {k: float(v) / self.cfg.num_steps for k, v in sums.items()}
@@ -315,6 +315,9 @@ class Runner:
             "model": _to_cpu(self.model.state_dict()),
             "optimizer": _to_cpu(self.ppo.optimizer.state_dict()),
             "learning_rate": self.ppo.learning_rate,
+            "value_norm": (
+                self.ppo.value_norm.state_dict() if self.ppo.value_norm is not None else None
+            ),
             "config": self.config_dict,
             "git_hash": self._git,
             "meta": {
@@ -364,6 +367,8 @@ class Runner:
         except (ValueError, KeyError) as err:
             raise CheckpointError(f"optimizer state does not fit this model: {err}") from err
         self.ppo._set_lr(float(ckpt.get("learning_rate", self.cfg.learning_rate)))
+        if self.ppo.value_norm is not None and ckpt.get("value_norm") is not None:
+            self.ppo.value_norm.load_state_dict(_to_device(ckpt["value_norm"], self.device))
         self.iteration = int(ckpt["iteration"])
         ranks = ckpt.get("ranks") or []
         same_layout = (
