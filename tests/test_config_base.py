@@ -40,5 +40,17 @@ def test_dict_round_trip_and_strictness():
     d["inner"]["zzz"] = 1
     with pytest.raises(ConfigError, match="zzz"):
         from_dict(Outer, d)
+    # a field added later (it has a default) is filled in; strict mode refuses it
+    assert from_dict(Outer, {"inner": {"a": 1, "b": [1.0]}}).name == "x"
     with pytest.raises(ConfigError, match="missing field 'name'"):
-        from_dict(Outer, {"inner": {"a": 1, "b": [1.0]}})
+        from_dict(Outer, {"inner": {"a": 1, "b": [1.0]}}, strict=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class NoDefault:
+    a: int
+
+
+def test_missing_field_without_default_raises():
+    with pytest.raises(ConfigError, match="missing field 'a'"):
+        from_dict(NoDefault, {})

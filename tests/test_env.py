@@ -171,6 +171,31 @@ def test_scripted_policy_reaches_goal_and_gets_sparse_reward():
     assert env.episodes_finished
 
 
+def test_training_success_runs_on_then_truncates():
+    # training presets: success does not terminate; held 2 s longer it ends as a truncation
+    env = make_env(
+        "smoke",
+        num_envs=1,
+        seed=0,
+        episodes=[empty_episode((3.0, 5.0, 0.0), (6.0, 6.0, 0.3))],
+        terminate_on_success=False,
+        success_truncate_s=2.0,
+    )
+    obs = env.observations()
+    complete_steps, ended = 0, None
+    for _ in range(200):
+        obs_prev = obs
+        obs, rew, term, trunc, extras = env.step(drive_to_goal(obs_prev))
+        complete_steps += int(float(extras["terms"]["position_reaching"][0]) > 0)
+        if bool(term[0] | trunc[0]):
+            ended = (bool(term[0]), bool(trunc[0]), extras)
+            break
+    assert ended is not None and not ended[0] and ended[1], "success must end as a truncation"
+    assert float(ended[2]["episode"]["success"][0]) == 1.0
+    # the reaching terms paid on every step from success to the end: 2 s = 20 steps, + 1
+    assert complete_steps == 21
+
+
 def test_driving_into_a_wall_collides_and_is_penalized():
     # the border wall is at x = 11.9 m; the footprint reaches 0.31 m ahead of the base
     env = make_env(

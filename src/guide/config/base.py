@@ -7,11 +7,13 @@ Configs are frozen dataclasses. A preset is a named instance; variants are made 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+_log = logging.getLogger(__name__)
 
 
 class ConfigError(ValueError):
@@ -76,11 +78,13 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return conv(cfg)
 
 
-def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
+def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "", strict: bool = False) -> T:
     """Rebuild a config of type ``cls`` from :func:`to_dict` output.
 
-    Strict: a missing or unknown key raises ConfigError naming it (e.g. a checkpoint written by
-    another version of the config).
+    An unknown key raises ConfigError naming it (e.g. a checkpoint written by another program
+    or a newer config). A missing key takes the field's default when it has one (a field added
+    to the config after the data was written), with a warning, and raises otherwise; with
+    ``strict=True`` every missing key raises.
     """
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -88,28 +92,36 @@ def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
     if unknown:
         raise ConfigError(f"{cls.__name__}{path}: unknown fields {sorted(unknown)}")
     kwargs: dict[str, Any] = {}
-    for name in fields:
+    for name, f in fields.items():
         if name not in data:
-            raise ConfigError(f"{cls.__name__}{path}: missing field {name!r}")
-        kwargs[name] = _coerce(hints.get(name, Any), data[name], f"{path}.{name}")
+            has_default = f.default is not dataclasses.MISSING or (
+                f.default_factory is not dataclasses.MISSING
+            )
+            if strict or not has_default:
+                raise ConfigError(f"{cls.__name__}{path}: missing field {name!r}")
+            _log.warning(
+                "%s%s: field %r not in the data; using its default", cls.__name__, path, name
+            )
+            continue
+        kwargs[name] = _coerce(hints.get(name, Any), data[name], f"{path}.{name}", strict)
     return cls(**kwargs)
 
 
-def _coerce(tp: Any, value: Any, path: str) -> Any:
+def _coerce(tp: Any, value: Any, path: str, strict: bool = False) -> Any:
     if dataclasses.is_dataclass(tp) and isinstance(value, Mapping):
-        return from_dict(tp, value, path)
+        return from_dict(tp, value, path, strict)
     origin = typing.get_origin(tp)
     if origin is tuple and isinstance(value, (list, tuple)):
         args = typing.get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(args[0], v, path) for v in value)
+            return tuple(_coerce(args[0], v, path, strict) for v in value)
         if args and len(args) == len(value):
-            return tuple(_coerce(a, v, path) for a, v in zip(args, value))
+            return tuple(_coerce(a, v, path, strict) for a, v in zip(args, value))
         return tuple(value)
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
         for a in typing.get_args(tp):
             if dataclasses.is_dataclass(a) and isinstance(value, Mapping):
-                return from_dict(a, value, path)
+                return from_dict(a, value, path, strict)
         if isinstance(value, list):
             return tuple(value)
     return value

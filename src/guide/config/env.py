@@ -219,7 +219,16 @@ class EnvConfig:
     success_hold_s: float = 0.5
     """... continuously for this long [s] (``T_hold``)."""
     terminate_on_success: bool = True
-    """End the episode at success (training); False keeps it running (e.g. halt-rule evals)."""
+    """End the episode at success; False keeps it running (training presets, halt-rule evals).
+
+    With termination, the per-step near-goal damping (+5 within 2 m) makes hovering short of
+    the goal worth more than arriving (~5 / (1 - gamma) vs. one success step); running on, the
+    robot that stays at the goal collects damping plus both reaching terms every step, so
+    arriving is optimal. ``success_truncate_s`` keeps such episodes short."""
+    success_truncate_s: float = 0.0
+    """With ``terminate_on_success`` False and > 0: end the episode as a *truncation* (its value
+    is bootstrapped, as for a time-out) once success has been held this much longer than
+    ``success_hold_s`` [s]; 0 runs to the time limit."""
     spawn_margin: float = 0.05
     """Spawns and goals keep the locomotion footprint's circumradius plus this from every
     obstacle [m], so the robot can turn in place where it starts and ends (see
@@ -284,6 +293,10 @@ class EnvConfig:
             raise ConfigError(
                 "EnvConfig.prop_low_frames, depth_frames and goals_per_tile must be >= 1"
             )
+        if self.success_truncate_s < 0:
+            raise ConfigError(
+                f"EnvConfig.success_truncate_s must be >= 0 [s], got {self.success_truncate_s}"
+            )
         if self.success_distance <= 0 or self.success_heading <= 0 or self.success_hold_s < 0:
             raise ConfigError(
                 "EnvConfig needs success_distance > 0 [m], success_heading > 0 [rad] and "
@@ -298,12 +311,17 @@ ENV_PRESETS: dict[str, EnvConfig] = {
         episode_length_s=20.0,
         goals_per_tile=8,
     ),
+    # training presets: success does not end the episode (see terminate_on_success)
     "cpu": EnvConfig(
         curriculum=CurriculumConfig(terrain_levels=5, terrain_columns=4, max_init_level=1),
+        terminate_on_success=False,
+        success_truncate_s=2.0,
     ),
     "paper": EnvConfig(
         curriculum=CurriculumConfig(terrain_levels=10, terrain_columns=20, max_init_level=3),
         goals_per_tile=24,
+        terminate_on_success=False,
+        success_truncate_s=2.0,
     ),
 }
 

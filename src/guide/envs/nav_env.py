@@ -92,6 +92,7 @@ class NavEnv:
 
         self._stand_height = float(standing_height())
         self._hold_needed = max(1, int(math.ceil(cfg.success_hold_s / cfg.step_dt - 1e-9)))
+        self._post_success_steps = int(math.ceil(cfg.success_truncate_s / cfg.step_dt - 1e-9))
         self._rewards = reward_table(cfg.reward)
         n, dev = num_envs, self.device
         self._gen = torch.Generator(device=dev).manual_seed(self.seed)
@@ -479,6 +480,9 @@ class NavEnv:
         fell = ls.fell.bool()
         terminated = fell | (success if cfg.terminate_on_success else torch.zeros_like(success))
         truncated = T.time_out(self.episode_steps, self.max_episode_steps, terminated)
+        if not cfg.terminate_on_success and self._post_success_steps > 0:
+            held = T.success(self.hold_steps, self._hold_needed + self._post_success_steps)
+            truncated = truncated | (held & ~terminated)
         gravity_b = ls.frames[:, -1, PROPRIO_SLICES["gravity_b"]]
         ctx = RewardContext(
             complete=success & ~fell,

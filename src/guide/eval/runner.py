@@ -240,7 +240,11 @@ def evaluate_setting(
     t0 = time.perf_counter()
     episodes = setting_episodes(setting, cfg, env_cfg.terrain)
     seed = cfg.seed + 7919 * (1 + list(SETTINGS).index(setting.name))
-    env = make_eval_env(env_cfg, episodes, cfg, device, seed)
+    # the benchmark pass ends an episode at success (AT = arrival time), whatever the
+    # training config did; the deployment pass runs on until the halt rule or the time limit
+    bench_cfg = dataclasses.replace(env_cfg, terminate_on_success=True)
+    dep_cfg = dataclasses.replace(env_cfg, terminate_on_success=False, success_truncate_s=0.0)
+    env = make_eval_env(bench_cfg, episodes, cfg, device, seed)
 
     def cb(suffix: str):
         return (lambda d, t: progress(setting.name + suffix, d, t)) if progress else None
@@ -250,9 +254,7 @@ def evaluate_setting(
     )
     # FD needs the controller's own goal estimate (absent for the oracle and no-target)
     if cfg.deployment_mode and "err_target_sum" in ep_log:
-        env = make_eval_env(
-            dataclasses.replace(env_cfg, terminate_on_success=False), episodes, cfg, device, seed
-        )
+        env = make_eval_env(dep_cfg, episodes, cfg, device, seed)
         dep_log, _ = run_episodes(
             env,
             factory(env),
