@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
 from guide.robot.backend import PROPRIO_SLICES
@@ -69,119 +68,21 @@ class PolicyController:
 
 
 class OracleController:
-    """Shortest path on the true map, followed by pure pursuit (privileged; reads the env).
+    """Privileged upper bound: :class:`guide.envs.scripted.RouteFollower` (shortest path on the
+    true, footprint-inflated map, string-pulled, followed by pure pursuit) through the same
+    command filter and locomotion model. Keyword arguments go to the follower."""
 
-    Args:
-        env: the :class:`guide.envs.NavEnv` it drives (reads tiles, poses and goals).
-        clearance: radius of the string-pulling line-of-sight test [m].
-        plan_radii: footprint radii tried in turn for the grid path [m] (largest that connects).
-        reach: distance at which a waypoint counts as reached [m].
-        v_max: cruise speed [m/s]; turn gain and limits below.
-    """
+    def __init__(self, env, **kwargs) -> None:
+        from guide.envs.scripted import RouteFollower
 
-    def __init__(
-        self,
-        env,
-        clearance: float = 0.4,
-        reach: float = 0.35,
-        v_max: float = 1.0,
-        k_turn: float = 2.0,
-        wz_max: float = 0.8,
-        final_radius: float = 0.6,
-        plan_radii: tuple[float, ...] = (0.5, 0.4, 0.3),
-    ) -> None:
-        self.env = env
-        self.plan_radii = plan_radii
-        self.clearance = clearance
-        self.reach = reach
-        self.v_max = v_max
-        self.k_turn = k_turn
-        self.wz_max = wz_max
-        self.final_radius = final_radius
-        n = env.num_envs
-        self.waypoints = torch.zeros((n, 1, 2), device=env.device)
-        self.count = torch.ones(n, dtype=torch.long, device=env.device)
-        self.index = torch.zeros(n, dtype=torch.long, device=env.device)
-        self.reset(torch.ones(n, dtype=torch.bool, device=env.device))
-
-    def _plan(self, i: int) -> np.ndarray:
-        env = self.env
-        layout = env.world.layouts[int(env.tile[i])]
-        start = env.spawn_l[i, :2].cpu().numpy().astype(np.float64)
-        goal = env.goal_l[i, :2].cpu().numpy().astype(np.float64)
-        # plan with as much clearance as the passages allow (shortest paths hug corners)
-        path = None
-        for radius in self.plan_radii:
-            try:
-                cand = layout.geodesic_path(start, goal, radius=radius, resolution=0.1)
-            except ValueError:
-                continue
-            # a start / goal inside the inflation margin joins its nearest free cell, possibly
-            # through a wall: accept only a path whose every segment is clear
-            if bool(np.all(layout.line_of_sight(cand[:-1], cand[1:]))):
-                path = cand
-                break
-        if path is None:
-            return np.stack([start, goal])
-        # string pulling: from each kept point jump to the farthest point still in sight
-        keep = [0]
-        while keep[-1] < len(path) - 1:
-            k = keep[-1]
-            sight = layout.line_of_sight(path[k], path[k + 1 :], radius=self.clearance)
-            far = np.flatnonzero(sight)
-            keep.append(k + 1 + (int(far.max()) if far.size else 0))
-        return path[keep[1:]] if len(keep) > 1 else path[-1:]
+        self.follower = RouteFollower(env, **kwargs)
 
     def reset(self, done: torch.Tensor) -> None:
-        ids = done.nonzero().flatten().tolist()
-        if not ids:
-            return
-        plans = {i: self._plan(i) for i in ids}
-        longest = max(max(len(p) for p in plans.values()), self.waypoints.shape[1])
-        if longest > self.waypoints.shape[1]:
-            pad = self.waypoints[:, -1:].expand(-1, longest - self.waypoints.shape[1], -1)
-            self.waypoints = torch.cat([self.waypoints, pad], dim=1)
-        for i, p in plans.items():
-            t = torch.as_tensor(p, dtype=torch.float32, device=self.env.device)
-            self.waypoints[i, : len(p)] = t
-            self.waypoints[i, len(p) :] = t[-1]
-            self.count[i] = len(p)
-            self.index[i] = 0
+        self.follower.replan(done.nonzero().flatten())
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor]):
-        env = self.env
-        n = env.num_envs
-        rows = torch.arange(n, device=env.device)
-        xy = env.world.to_tile(env.tile, env.base_pos_w[:, :2])
-        yaw = env.base_yaw
-        last = self.count - 1
-        for _ in range(4):  # advance past reached waypoints (at most a few per step)
-            d = torch.linalg.vector_norm(self.waypoints[rows, self.index] - xy, dim=-1)
-            self.index = torch.where(
-                (d < self.reach) & (self.index < last), self.index + 1, self.index
-            )
-        target = self.waypoints[rows, self.index]
-        delta = target - xy
-        c, s = torch.cos(yaw), torch.sin(yaw)
-        dx_b = c * delta[:, 0] + s * delta[:, 1]
-        dy_b = -s * delta[:, 0] + c * delta[:, 1]
-        dist = torch.hypot(dx_b, dy_b)
-        bearing = torch.atan2(dy_b, dx_b)
-        wz = (self.k_turn * bearing).clamp(-self.wz_max, self.wz_max)
-        align = torch.clamp(torch.cos(bearing), min=0.0) ** 4
-        vx = self.v_max * align * torch.clamp(dist / 0.8, max=1.0)
-        vy = (0.8 * dy_b).clamp(-0.3, 0.3) * align
-        # final approach: hold position with body-frame P control and turn to the goal yaw
-        final = (self.index == last) & (dist < self.final_radius)
-        yaw_err = _wrap(env.goal_l[:, 2] - yaw)
-        fx = (1.5 * dx_b).clamp(-0.4, 0.4)
-        fy = (1.5 * dy_b).clamp(-0.3, 0.3)
-        fw = (1.5 * yaw_err).clamp(-self.wz_max, self.wz_max)
-        action = torch.stack(
-            [torch.where(final, fx, vx), torch.where(final, fy, vy), torch.where(final, fw, wz)], -1
-        )
-        return action, None
+        return self.follower(), None
 
 
 class ClassicalController:
