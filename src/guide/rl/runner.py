@@ -169,6 +169,25 @@ class Runner:
             r = (r * self._reward_weights).sum(-1, keepdim=True)
         return r
 
+    @staticmethod
+    def _anchor_errors(anchors: Mapping[str, Tensor], obs: Mapping[str, Tensor]) -> dict:
+        """Per-env anchor errors ``(N,)``: velocity L2 [m/s], target / spawn xy L2 [m] and
+        wrapped yaw [rad], for the heads the model has."""
+        out = {}
+        for name, key in ANCHOR_TARGETS.items():
+            pred = anchors.get(name)
+            if pred is None or key not in obs:
+                continue
+            err = pred - obs[key]
+            if name == "vel":
+                out["anchor/vel_error"] = err.norm(dim=-1)
+            else:  # position part [x, y]; the yaw error apart
+                out[f"anchor/{name}_error_m"] = err[..., :2].norm(dim=-1)
+                if err.shape[-1] > 2:
+                    yaw = torch.atan2(torch.sin(err[..., 2]), torch.cos(err[..., 2])).abs()
+                    out[f"anchor/{name}_yaw_error_rad"] = yaw
+        return out
+
     @torch.no_grad()
     def collect(self) -> dict[str, float]:
         """Run ``num_steps`` env steps with the current policy into the storage.
@@ -197,6 +216,8 @@ class Runner:
             else:
                 out = self.model.act(obs, self.state)
             values = self.ppo.values_from_model(self.model.value(obs))
+            st.add_obs(obs)  # before the env may reuse its observation buffers
+            anchor_err = self._anchor_errors(getattr(out, "anchors", None) or {}, obs)
             t0 = time.perf_counter()
             next_obs, rewards, terminated, truncated, extras = self.env.step(out.action)
             env_time += time.perf_counter() - t0
@@ -204,7 +225,7 @@ class Runner:
             truncated = truncated.bool() | extras.get("time_outs", truncated).bool()
             done = terminated | truncated
             st.add(
-                obs,
+                None,
                 out.action,
                 out.log_prob,
                 out.mean,
@@ -219,19 +240,8 @@ class Runner:
                 acc(f"reward_group/{k}", v)
             for k, v in extras.get("terms", {}).items():
                 acc(f"reward/{k}", v)
-            anchors = getattr(out, "anchors", None) or {}
-            for name, key in ANCHOR_TARGETS.items():
-                pred = anchors.get(name)
-                if pred is None or key not in obs:
-                    continue
-                err = pred - obs[key]
-                if name == "vel":
-                    acc("anchor/vel_error", err.norm(dim=-1))
-                else:  # position part [x, y]; the yaw error is logged separately
-                    acc(f"anchor/{name}_error_m", err[..., :2].norm(dim=-1))
-                    if err.shape[-1] > 2:
-                        yaw = torch.atan2(torch.sin(err[..., 2]), torch.cos(err[..., 2])).abs()
-                        acc(f"anchor/{name}_yaw_error_rad", yaw)
+            for k, v in anchor_err.items():
+                acc(k, v)
             for k, v in extras.get("episode", {}).items():
                 if isinstance(v, Tensor) and v.numel():
                     episode.setdefault(k, []).append(v.detach().float().reshape(-1))

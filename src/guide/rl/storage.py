@@ -102,9 +102,24 @@ class RolloutStorage:
                 )
         self.state0 = {k: v.detach().clone() for k, v in state.items()}
 
+    def add_obs(self, obs: Mapping[str, Tensor]) -> None:
+        """Copy the observation of the current step now (before ``env.step`` may reuse its
+        buffers); the following :meth:`add` then passes ``obs=None``."""
+        if self.step >= self.num_steps:
+            raise RuntimeError(f"rollout storage is full ({self.num_steps} steps); call clear()")
+        if not self.obs:
+            self.obs = {
+                k: torch.zeros((self.num_steps, *v.shape), dtype=v.dtype, device=self.device)
+                for k, v in obs.items()
+            }
+        if set(obs) != set(self.obs):
+            raise ValueError(f"obs keys changed: {sorted(obs)} vs {sorted(self.obs)}")
+        for k, v in obs.items():
+            self.obs[k][self.step].copy_(v)
+
     def add(
         self,
-        obs: Mapping[str, Tensor],
+        obs: Mapping[str, Tensor] | None,
         actions: Tensor,
         log_probs: Tensor,
         action_mean: Tensor,
@@ -118,7 +133,8 @@ class RolloutStorage:
         """Store one step.
 
         Args:
-            obs: observation the action was taken on, ``{key: (N, ...)}``.
+            obs: observation the action was taken on, ``{key: (N, ...)}``; None when it was
+                already stored with :meth:`add_obs`.
             actions: ``(N, A)``; log_probs ``(N,)``; action_mean / action_std ``(N, A)``.
             values: ``(N, G)`` critic values of ``obs``.
             rewards: ``(N, G)`` rewards per group received for this step.
@@ -129,20 +145,14 @@ class RolloutStorage:
         if self.step >= self.num_steps:
             raise RuntimeError(f"rollout storage is full ({self.num_steps} steps); call clear()")
         t = self.step
-        if not self.obs:
-            self.obs = {
-                k: torch.zeros((self.num_steps, *v.shape), dtype=v.dtype, device=self.device)
-                for k, v in obs.items()
-            }
+        if obs is not None:
+            self.add_obs(obs)
+        if self.actions is None:
             a = actions.shape[-1]
             shape = (self.num_steps, self.num_envs, a)
             self.actions = torch.zeros(shape, device=self.device)
             self.action_mean = torch.zeros(shape, device=self.device)
             self.action_std = torch.zeros(shape, device=self.device)
-        if set(obs) != set(self.obs):
-            raise ValueError(f"obs keys changed: {sorted(obs)} vs {sorted(self.obs)}")
-        for k, v in obs.items():
-            self.obs[k][t].copy_(v)
         assert self.actions is not None and self.action_mean is not None
         assert self.action_std is not None
         self.actions[t].copy_(actions)
