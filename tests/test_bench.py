@@ -192,3 +192,47 @@ def test_peak_memory_sees_an_allocation():
     del block
     assert peak - before >= 150 or mem.method == "cpu_ru_maxrss_lifetime"
     assert peak >= before
+
+
+def test_reencode_wrapper_routes_to_the_reference_path():
+    import torch
+
+    from guide.bench.actor import synthetic_obs
+    from guide.bench.update import ReencodeDepth
+    from guide.rl.factory import build_model
+
+    cfg = get_train_config("smoke")
+    shapes = {
+        "prop_low": (10, 46), "prop_high": (20, 46), "depth": (8, 30, 43), "goal0": (3,),
+        "critic_vec": (66,), "critic_maps": (2, 60, 60), "vel_b": (3,), "goal_b": (3,),
+        "spawn_b": (3,),
+    }  # fmt: skip
+    torch.manual_seed(0)
+    model = build_model(cfg, shapes, ("sparse", "dense"))
+    wrapped = ReencodeDepth(model)
+    assert [id(p) for p in wrapped.parameters()] == [id(p) for p in model.parameters()]
+    gen = torch.Generator().manual_seed(0)
+    obs = synthetic_obs(shapes, (3, 2), torch.device("cpu"), gen)
+    done = torch.zeros(3, 2, dtype=torch.bool)
+    actions = torch.zeros(3, 2, 3)
+    state = model.initial_state(2, "cpu")
+    with torch.no_grad():
+        got = wrapped.evaluate(obs, state, done, actions).mean
+        ref = model.evaluate(obs, state, done, actions, reencode_depth=True).mean
+        fast = model.evaluate(obs, state, done, actions).mean
+    assert torch.equal(got, ref)
+    # random depth windows break the env's history contract, so the two paths must differ here
+    assert not torch.allclose(fast, ref)
+
+
+def test_run_all_default_path():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "run_all.py"
+    spec = importlib.util.spec_from_file_location("run_all", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.default_path([]).name.endswith(".json")
+    assert mod.default_path(["--quick", "--device", "cuda"]).stem.endswith("-quick-cuda")
+    assert mod.default_path([]).parent.name == "results"
