@@ -58,8 +58,9 @@ class PPOConfig:
     """Gradient-norm clip (of the actor's and the critic's parameters each, see below)."""
     separate_critic_grad_clip: bool = True
     """Clip the critic's gradient norm (``model.critic``) apart from the actor's. The GUIDE
-    critic shares no weights with the actor; a joint clip lets the O(100) value loss scale the
-    policy gradient down by its own norm. False: one joint clip over all parameters (rsl_rl)."""
+    critic shares no weights with the actor; under a joint clip the policy gradient is scaled by
+    a factor set by the critic's loss, varying from step to step (Adam cancels a constant factor,
+    not a varying one). False: one joint clip over all parameters (rsl_rl)."""
     group_names: tuple[str, ...] = ("sparse", "dense")
     """Reward groups, in the order of ``group_weights`` (must match the env's reward groups)."""
     group_weights: tuple[float, ...] = (1.0, 1.0)
