@@ -100,7 +100,7 @@ FIGURES: dict[str, Figure] = {
         Figure("env_fraction", "train", "1", "N", "env.step share of a whole iteration"),
         Figure("iteration_s", "train", "s", "N", "wall time of one training iteration"),
         Figure("peak_memory_mb", "train", "MB", "N",
-               "peak memory building the env and training at N (CPU: RSS; CUDA: allocator)"),
+               "peak memory of all work at N, training included (CPU: RSS; CUDA: allocator)"),
     )
 }  # fmt: skip
 """Every figure the harness can measure, by JSON key."""

@@ -10,7 +10,8 @@ env being the one the other figures at this ``N`` used) runs one warm-up rollout
 - ``train_samples_per_s`` = ``T * N / iteration_s``;
 - ``env_fraction`` = median of ``time inside env.step / iteration time``.
 
-``peak_memory_mb`` (set by the harness) is the peak over building the env and these iterations.
+``peak_memory_mb`` (set by the harness) is the peak over everything done at this ``N``: the env
+build, the env / depth / locomotion figures and these iterations.
 """
 
 from __future__ import annotations
