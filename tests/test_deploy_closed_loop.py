@@ -46,7 +46,7 @@ def test_runner_reproduces_torch_episode_in_closed_loop(tmp_path, seed):
     torch.manual_seed(seed)
     model = GuideActorCritic(TINY, "full", env.obs_shapes, env.reward_groups).eval()
     with torch.no_grad():  # O(1) actions that depend on the observations
-        model.actor[-1].weight.mul_(30.0)
+        model.actor[-1].weight.mul_(100.0)
         model.actor[-1].bias.copy_(torch.tensor([0.4, 0.0, 0.1]))
         model.anchor_heads["goal"][-1].bias.add_(torch.tensor([3.0, 0.0, 0.0]))
     cfg = TrainConfig(env=env.cfg, network=TINY, variant="full")

@@ -45,6 +45,9 @@ class NetworkConfig:
     """Hidden size of the spatial GRU; also the width of the spatial latent ``z_s``."""
     actor_hidden: tuple[int, ...] = (256, 128)
     """Hidden widths of the actor MLP."""
+    input_scaling: bool = True
+    """Map every input by fixed physical scales (``guide.networks.scaling``) before the
+    encoders: episode time, joint velocities and metre-sized goal offsets come in O(1)."""
     init_log_std: float = -0.5
     """Initial value of the state-independent log standard deviation of each action (log of
     m/s or rad/s)."""

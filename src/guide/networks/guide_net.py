@@ -34,6 +34,7 @@ from torch import nn
 from guide.config.base import ConfigError
 from guide.config.networks import NetworkConfig, VariantSpec, get_variant
 from guide.networks.layers import AttentionBlock, CrossAttention, GroupedLinear, GroupedMLP, mlp
+from guide.networks.scaling import InputScaling
 from guide.networks.sequence import depth_window_index, gru_scan_with_resets
 
 log = logging.getLogger(__name__)
@@ -308,6 +309,7 @@ class GuideActorCritic(nn.Module):
         self.actor = mlp(cfg.spatial_gru_dim + n_anchor_in + pdim, cfg.actor_hidden, ACTION_DIM)
         self.log_std = nn.Parameter(torch.full((ACTION_DIM,), float(cfg.init_log_std)))
         self.critic = MultiCritic(cfg, len(self.value_names), cdim, map_shape)
+        self.scaling = InputScaling(pdim, cdim, cfg.input_scaling)
         # small last actor layer: initial actions near zero
         with torch.no_grad():
             self.actor[-1].weight.mul_(0.01)
@@ -359,6 +361,7 @@ class GuideActorCritic(nn.Module):
         spawn_gt: torch.Tensor | None,
         use_gt: bool,
     ) -> torch.Tensor:
+        sc = self.scaling
         parts = [z_s]
         for k in self.anchor_names:
             a = anchors[k]
@@ -366,10 +369,10 @@ class GuideActorCritic(nn.Module):
                 a = goal_gt
             elif use_gt and k == "spawn":
                 a = spawn_gt
-            parts.append(a)
+            parts.append(a if k == "vel" else sc.pose(a))
         if self.spec.gt_train:
-            parts += [goal_gt, spawn_gt]
-        parts.append(p_last)
+            parts += [sc.pose(goal_gt), sc.pose(spawn_gt)]
+        parts.append(sc.frames(p_last))
         return torch.cat(parts, -1)
 
     def _need(self, obs: Mapping[str, torch.Tensor], keys: tuple[str, ...]) -> None:
@@ -389,7 +392,8 @@ class GuideActorCritic(nn.Module):
         use_gt: bool,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """One policy step; returns (mean (B, 3), anchors, new state). Export-safe."""
-        tok = self.prop(prop_low, self._high(prop_high), goal0)
+        sc = self.scaling
+        tok = self.prop(sc.frames(prop_low), sc.frames(self._high(prop_high)), sc.pose(goal0))
         z_p = self.prop_gru(tok.unsqueeze(0), state["h_prop"].unsqueeze(0))[0][0]
         anchors = {k: head(z_p) for k, head in self.anchor_heads.items()}
         f_new = self.depth_cnn(depth_new).unsqueeze(1)  # (B, 1, Dd)
@@ -467,7 +471,7 @@ class GuideActorCritic(nn.Module):
         """Critic values (B, G) from ``critic_vec (B, C)`` and ``critic_maps (B, 2, 60, 60)``;
         columns in the order of ``value_names``."""
         self._need(obs, CRITIC_KEYS)
-        return self.critic(obs["critic_vec"], obs["critic_maps"])
+        return self.critic(self.scaling.critic(obs["critic_vec"]), obs["critic_maps"])
 
     def evaluate(
         self,
@@ -518,7 +522,10 @@ class GuideActorCritic(nn.Module):
             return x.reshape(tb, *x.shape[2:])
 
         prop_low = flat("prop_low")
-        tok = self.prop(prop_low, self._high(flat("prop_high")), flat("goal0"))
+        sc = self.scaling
+        tok = self.prop(
+            sc.frames(prop_low), sc.frames(self._high(flat("prop_high"))), sc.pose(flat("goal0"))
+        )
         z_p, h_p = gru_scan_with_resets(
             self.prop_gru, tok.view(t_len, b, -1), state["h_prop"], reset
         )
@@ -553,7 +560,8 @@ class GuideActorCritic(nn.Module):
         mean = self.actor(x).view(t_len, b, ACTION_DIM)
         log_prob = self._log_prob(actions, mean)
         entropy = self.entropy_value().expand(t_len, b)
-        values = self.critic(flat("critic_vec"), flat("critic_maps")).view(t_len, b, -1)
+        values = self.critic(self.scaling.critic(flat("critic_vec")), flat("critic_maps"))
+        values = values.view(t_len, b, -1)
         final = {
             "h_prop": h_p,
             "h_spatial": h_s,
