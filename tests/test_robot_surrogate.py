@@ -115,8 +115,12 @@ def test_constant_twist_is_tracked():
     mean = torch.stack([_twist(o) for o in outs[20:]]).mean(0)
     model = loco.gain * cmds + loco.bias
     assert torch.all((loco.gain - 1).abs() <= cfg.gain_error)
-    torch.testing.assert_close(mean, model, atol=0.04, rtol=0)  # 4 s of OU noise, sigma 0.04
-    err_bound = cfg.gain_error * cmds.abs() + cfg.bias_lin + 0.05
+    # the mean of 4 s of OU noise (std sigma, correlation time tau) has std ~ sigma sqrt(2 tau / 4)
+    sigma = torch.tensor([cfg.twist_noise_lin, cfg.twist_noise_lin, cfg.twist_noise_yaw])
+    tol = 3.0 * sigma * (2.0 * cfg.twist_noise_tau / 4.0) ** 0.5 + 0.01
+    assert torch.all((mean - model).abs() <= tol), (mean - model, tol)
+    bias = torch.tensor([cfg.bias_lin, cfg.bias_lin, cfg.bias_yaw])
+    err_bound = cfg.gain_error * cmds.abs() + bias + tol
     assert torch.all((mean - cmds).abs() <= err_bound)
 
 
@@ -167,7 +171,8 @@ def _wall_map(n: int) -> CollisionMap:
 
 
 def test_collisions_block_motion_slide_and_flag():
-    cfg = LocomotionConfig()
+    # the geometry of blocking and sliding, without tracking noise turning the robot
+    cfg = LocomotionConfig().noiseless()
     loco = SurrogateLocomotion(cfg, 3, "cpu", 0, collision=_wall_map(3))
     loco.reset(torch.arange(3), torch.tensor([[1.5, 6.0, 0.0], [1.5, 4.0, 0.5], [1.0, 9.0, 0.0]]))
     cmd = torch.tensor([[0.6, 0.0, 0.0], [0.6, 0.0, 0.0], [0.0, 0.6, 0.0]])  # env 2: parallel

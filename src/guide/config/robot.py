@@ -70,6 +70,9 @@ class GaitConfig:
 
 @dataclasses.dataclass(frozen=True)
 class LocomotionConfig:
+    # Tracking-error, bias and gait-motion defaults are refitted to the MuJoCo backend's step
+    # responses (docs/calibration.md, scripts/calibrate_surrogate.py) so its figures fall
+    # inside the surrogate's randomization.
     """Batched surrogate of a tracking low-level controller (``SurrogateLocomotion``)."""
 
     dt: float = 0.005
@@ -89,18 +92,18 @@ class LocomotionConfig:
     """Yaw acceleration limit of the base [rad/s^2]."""
     gain_error: float = 0.08
     """Tracking gain per axis is ``1 + U(-gain_error, gain_error)`` [1]."""
-    bias_lin: float = 0.03
+    bias_lin: float = 0.035
     """Constant planar velocity bias per env, ``U(-b, b)``, while stepping [m/s]."""
-    bias_yaw: float = 0.03
+    bias_yaw: float = 0.057
     """Constant yaw-rate bias per env, ``U(-b, b)``, while stepping [rad/s]."""
-    twist_noise_lin: float = 0.04
+    twist_noise_lin: float = 0.06
     """Stationary std of the planar velocity tracking noise (Ornstein-Uhlenbeck) [m/s]."""
-    twist_noise_yaw: float = 0.04
+    twist_noise_yaw: float = 0.148
     """Stationary std of the yaw-rate tracking noise (Ornstein-Uhlenbeck) [rad/s]."""
     twist_noise_tau: float = 0.15
     """Correlation time of the tracking noise [s]."""
     # --- gait-induced body motion --------------------------------------------------------------
-    roll_amplitude: float = 0.02
+    roll_amplitude: float = 0.04
     """Roll oscillation at the stepping frequency while trotting [rad]."""
     pitch_amplitude: float = 0.015
     """Pitch oscillation at twice the stepping frequency while trotting [rad]."""
@@ -124,7 +127,7 @@ class LocomotionConfig:
     joint_vel_noise: float = 0.05
     """White noise std of the encoder joint velocities [rad/s]."""
     # --- stance-load model ---------------------------------------------------------------------
-    kp: float = 30.0
+    kp: float = 60.0
     """Joint PD stiffness of the low-level controller; target = desired + torque / kp [N m/rad]."""
     leg_inertia: float = 0.012
     """Effective inertia about each joint for the inertial torque of a moving leg [kg m^2]."""
