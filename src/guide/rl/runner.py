@@ -488,9 +488,12 @@ class Runner:
         if self.dist.is_main and self.rcfg.progress and target > self.iteration:
             from tqdm import tqdm
 
-            bar = tqdm(
-                total=target, initial=self.iteration, desc="train", unit="it", dynamic_ncols=True
-            )
+            if self.rcfg.max_time_s > 0:  # a time budget: the bar (and its ETA) counts seconds
+                bar = tqdm(total=round(self.rcfg.max_time_s), desc="train", unit="s",
+                           dynamic_ncols=True)  # fmt: skip
+            else:
+                bar = tqdm(total=target, initial=self.iteration, desc="train", unit="it",
+                           dynamic_ncols=True)  # fmt: skip
         t_begin = time.perf_counter()
         try:
             while self.iteration < target:
@@ -507,8 +510,12 @@ class Runner:
                     ) from err
                 self._log(stats)
                 if bar is not None:
-                    bar.update(1)
-                    post = {"sps": f"{stats['perf/samples_per_s']:.0f}"}
+                    if self.rcfg.max_time_s > 0:
+                        bar.n = min(bar.total, round(time.perf_counter() - t_begin))
+                        bar.refresh()
+                    else:
+                        bar.update(1)
+                    post = {"it": self.iteration, "sps": f"{stats['perf/samples_per_s']:.0f}"}
                     if "episode/success" in stats:
                         post["success"] = f"{stats['episode/success']:.2f}"
                     bar.set_postfix(post)
