@@ -452,3 +452,22 @@ def test_spawns_leave_room_to_turn_in_place():
         _, _, _, _, extras = env.step(torch.tensor([[0.0, 0.0, 0.8]]).repeat(64, 1))
         assert not bool(env.last_collided.any())
     assert float(extras["terms"]["collision"].sum()) == 0.0
+
+
+def test_first_time_limits_desynchronize_episodes():
+    env = make_env(
+        "smoke", num_envs=8, seed=3, episode_length_s=2.0, randomize_first_time_limit=True
+    )
+    limits = env.time_limit.clone()
+    assert bool((limits >= 1).all()) and bool((limits <= env.max_episode_steps).all())
+    assert len(set(limits.tolist())) > 1  # spread out, not all at once
+    ended_at = torch.full((8,), -1)
+    for t in range(1, env.max_episode_steps + 1):
+        _, _, term, trunc, _ = env.step(torch.zeros(8, 3))
+        first = (term | trunc) & (ended_at < 0)
+        ended_at[first] = t
+    standing = ended_at > 0
+    # standing still nothing terminates: each first episode is truncated at its own limit
+    assert torch.equal(ended_at[standing], limits[standing])
+    # later episodes get the full time limit
+    assert bool((env.time_limit[standing] == env.max_episode_steps).all())

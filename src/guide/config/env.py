@@ -225,6 +225,10 @@ class EnvConfig:
     the goal worth more than arriving (~5 / (1 - gamma) vs. one success step); running on, the
     robot that stays at the goal collects damping plus both reaching terms every step, so
     arriving is optimal. ``success_truncate_s`` keeps such episodes short."""
+    randomize_first_time_limit: bool = False
+    """Curriculum mode: the first episode of each env ends (as a truncation) after a uniform
+    random number of steps, so the envs' episodes desynchronize (legged_gym); later episodes
+    get the full ``episode_length_s``."""
     success_truncate_s: float = 0.0
     """With ``terminate_on_success`` False and > 0: end the episode as a *truncation* (its value
     is bootstrapped, as for a time-out) once success has been held this much longer than
@@ -316,12 +320,14 @@ ENV_PRESETS: dict[str, EnvConfig] = {
         curriculum=CurriculumConfig(terrain_levels=5, terrain_columns=4, max_init_level=1),
         terminate_on_success=False,
         success_truncate_s=2.0,
+        randomize_first_time_limit=True,
     ),
     "paper": EnvConfig(
         curriculum=CurriculumConfig(terrain_levels=10, terrain_columns=20, max_init_level=3),
         goals_per_tile=24,
         terminate_on_success=False,
         success_truncate_s=2.0,
+        randomize_first_time_limit=True,
     ),
 }
 

@@ -209,6 +209,7 @@ class NavEnv:
         self.a_max = self._draw(cc.a_max_low, cc.a_max_high, n)
         self.da_max = self._draw(cc.da_max_low, cc.da_max_high, n)
         self.episode_steps = zeros(n, dtype=torch.long)
+        self.time_limit = torch.full((n,), self.max_episode_steps, dtype=torch.long, device=dev)
         self.hold_steps = zeros(n, dtype=torch.long)
         self.d_euc0, self.d_euc_best, self.d_euc = zeros(n), zeros(n), zeros(n)
         self.d_cell0, self.d_cell_best, self.d_cell = zeros(n), zeros(n), zeros(n)
@@ -294,6 +295,13 @@ class NavEnv:
             self.active[:] = True
         ids = torch.arange(self.num_envs, device=self.device)
         self._reset_envs(ids)
+        if self._episodes is None and self.cfg.randomize_first_time_limit:
+            # legged_gym-style desync: the first episodes end at random times, so resets (and
+            # the long-horizon states each rollout sees) spread out instead of coming in bursts
+            self.time_limit = torch.randint(
+                1, self.max_episode_steps + 1, (self.num_envs,), generator=self._gen,
+                device=self.device,
+            )  # fmt: skip
         self._obs = self._observe(ids, None)
         return self._obs
 
@@ -362,6 +370,7 @@ class NavEnv:
             self.a_max[ids] = self._draw(cfg.command.a_max_low, cfg.command.a_max_high, m)
             self.da_max[ids] = self._draw(cfg.command.da_max_low, cfg.command.da_max_high, m)
         self.episode_steps[ids] = 0
+        self.time_limit[ids] = self.max_episode_steps
         self.hold_steps[ids] = 0
         self.path_length[ids] = 0.0
         self.any_collision[ids] = False
@@ -479,7 +488,7 @@ class NavEnv:
         success = T.success(self.hold_steps, self._hold_needed)
         fell = ls.fell.bool()
         terminated = fell | (success if cfg.terminate_on_success else torch.zeros_like(success))
-        truncated = T.time_out(self.episode_steps, self.max_episode_steps, terminated)
+        truncated = T.time_out(self.episode_steps, self.time_limit, terminated)
         if not cfg.terminate_on_success and self._post_success_steps > 0:
             held = T.success(self.hold_steps, self._hold_needed + self._post_success_steps)
             truncated = truncated | (held & ~terminated)
@@ -671,6 +680,7 @@ class NavEnv:
     # ------------------------------------------------------------------ checkpoints
     _STATE = (
         "tile", "goal_id", "spawn_l", "goal_l", "goal0", "cmd", "a_max", "da_max", "episode_steps",
+        "time_limit",
         "hold_steps", "d_euc0", "d_euc_best", "d_euc", "d_cell0", "d_cell_best", "d_cell",
         "explored", "active", "episode_index", "path_length", "min_distance", "any_collision",
         "_prev_xy_l", "base_pos_w", "base_rot_w", "base_yaw", "lin_vel_b", "foot_contacts",

@@ -22,6 +22,9 @@ def success(hold_steps: torch.Tensor, hold_needed: int) -> torch.Tensor:
     return hold_steps >= hold_needed
 
 
-def time_out(episode_steps: torch.Tensor, max_steps: int, terminated: torch.Tensor) -> torch.Tensor:
-    """(N,) bool truncation: the time limit is reached and the episode did not terminate."""
+def time_out(
+    episode_steps: torch.Tensor, max_steps: int | torch.Tensor, terminated: torch.Tensor
+) -> torch.Tensor:
+    """(N,) bool truncation: the time limit (an int, or (N,) per env) is reached and the
+    episode did not terminate."""
     return (episode_steps >= max_steps) & ~terminated
