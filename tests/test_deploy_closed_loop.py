@@ -7,33 +7,18 @@ import numpy as np
 import pytest
 import torch
 
-from guide.config.networks import NetworkConfig
 from guide.config.rl import TrainConfig
 from guide.deploy.closed_loop import run_closed_loop
 from guide.deploy.export import export_onnx
 from guide.envs import make_env
 from guide.networks import GuideActorCritic
+from test_deploy import TINY  # the deploy tests' tiny network
 
 NO_DEPTH_NOISE = {
     "depth_noise.gaussian": False,
     "depth_noise.dropout": False,
     "depth_noise.quantize": False,
 }
-TINY = NetworkConfig(
-    prop_dim=32,
-    prop_heads=2,
-    prop_gru_dim=32,
-    anchor_hidden=(32,),
-    depth_channels=(8, 16, 16),
-    depth_dim=32,
-    depth_heads=2,
-    spatial_gru_dim=32,
-    actor_hidden=(64, 64),
-    critic_hidden=(32,),
-    critic_vec_dim=16,
-    map_channels=(4, 8, 8),
-    map_dim=16,
-)
 
 
 def factory(seed: int):
