@@ -71,3 +71,30 @@ def test_single_critic_variant_end_to_end():
     stats = run.iterate()
     assert run.storage.rewards.shape == (cfg.ppo.num_steps, 2, 1)
     assert "loss/value_total" in stats and torch.isfinite(torch.tensor(stats["loss/value"]))
+
+
+def test_rollout_after_an_update_replays_exactly():
+    """The PPO update must see the policy that acted: ``evaluate`` on the stored rollout gives
+    the collection-time action distribution to float precision, also after the weights moved
+    (the 7 cached depth features of ``act`` are re-encoded before each rollout)."""
+    from guide.config.base import override
+    from guide.config.rl import get_train_config
+    from guide.rl.factory import make_runner
+    from guide.rl.ppo import _evaluate, gaussian_kl
+
+    cfg = override(
+        get_train_config("smoke"),
+        {"runner.num_envs": 3, "ppo.num_steps": 12, "ppo.learning_rate": 1e-2},
+    )
+    run = make_runner(cfg)
+    for it in range(3):
+        run.collect()
+        mb = next(run.storage.mini_batches(1, 1, run.generator))
+        with torch.no_grad():
+            out = _evaluate(run.model, mb)
+            std = out.log_std.exp().expand_as(out.mean)
+            kl = gaussian_kl(mb.old_mean, mb.old_std, out.mean, std)
+        assert float(kl.max()) < 1e-8, f"iteration {it}: replay KL {float(kl.max()):.3g}"
+        torch.testing.assert_close(out.mean, mb.old_mean, atol=1e-5, rtol=1e-5)
+        run.ppo.update(run.storage, run.generator)
+        run.state = run.model.detach_state(run.state)

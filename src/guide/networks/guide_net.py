@@ -339,6 +339,29 @@ class GuideActorCritic(nn.Module):
             out[k] = torch.where(m, fill, v)
         return out
 
+    @torch.no_grad()
+    def refresh_depth_cache(
+        self, state: Mapping[str, torch.Tensor], depth: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """The state with its depth-feature cache re-encoded by the *current* depth CNN.
+
+        ``act`` encodes only the newest frame and takes the 7 older features from
+        ``state["depth_feat"]``; after a parameter update those were made by the old CNN, while
+        :meth:`evaluate` re-encodes the first step's whole window with the new one. Call this
+        with the current observation's ``depth (B, 8, 30, 43)`` whenever the weights changed
+        (the trainer does, before each rollout) so that ``act`` and ``evaluate`` agree exactly.
+        Slot 0 of the cache is dropped by the next ``act``; fresh envs are left as they are.
+        """
+        b, nf = depth.shape[:2]
+        if nf != self.n_frames:
+            raise ValueError(f"depth must be (B, {self.n_frames}, H, W), got {tuple(depth.shape)}")
+        feat = self.depth_cnn(depth.reshape(b * nf, *depth.shape[2:])).view(b, nf, -1)
+        cache = torch.cat([feat[:, :1], feat[:, :-1]], 1)  # next act: [1:] + newest = feat
+        fresh = state["fresh"].view(-1, 1, 1) > 0.5
+        out = dict(state)
+        out["depth_feat"] = torch.where(fresh, state["depth_feat"], cache)
+        return out
+
     @staticmethod
     def detach_state(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """The same state cut from the autograd graph (between PPO updates / rollouts)."""

@@ -198,6 +198,9 @@ class Runner:
         self.model.eval()
         st = self.storage
         st.clear()
+        refresh = getattr(self.model, "refresh_depth_cache", None)
+        if refresh is not None:  # the cached depth features predate the last update
+            self.state = _state_out(refresh(self.state, self.obs["depth"]), self.state)
         st.set_initial_state(_state_out(self.model.detach_state(self.state), self.state))
         sums: dict[str, Tensor] = {}
         episode: dict[str, list[Tensor]] = {}
