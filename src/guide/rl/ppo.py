@@ -182,6 +182,8 @@ class PPO:
             with torch.no_grad():
                 kl_local = gaussian_kl(mb.old_mean, mb.old_std, out.mean, std).mean()
                 kl = float(self.dist.all_reduce_mean(kl_local))
+            if i == 0:  # before any step: the update must replay the acting policy (~0)
+                sums["policy/replay_kl"] = kl
             self._adapt_lr(kl)
 
             adv = mb.advantages
@@ -270,7 +272,9 @@ class PPO:
             for k, v in stats.items():
                 sums[k] = sums.get(k, 0.0) + v
             n_batches += 1
+        replay_kl = sums.pop("policy/replay_kl", float("nan"))
         result = {k: v / max(n_batches, 1) for k, v in sums.items()}
+        result["policy/replay_kl"] = replay_kl
         result["policy/learning_rate"] = self.learning_rate
         if norm is not None:
             for name, m, sd in zip(self.group_names, norm.mean.tolist(), norm.std.tolist()):
