@@ -38,6 +38,26 @@ def test_oracle_solves_sample_episodes(name):
     assert metrics["episodes"] == 2 and np.all(log["final_distance"] < 0.2)
 
 
+def test_sr_is_arrival_within_the_radius_unless_the_pose_criterion_is_asked_for():
+    """Default SR = first arrival within 0.2 m at any heading (the paper's SR); the training
+    pose criterion (heading 0.5 rad held 0.5 s) can only take longer."""
+    env_cfg = get_env_config("default")
+    paper = EvalConfig(layouts=1, episodes=2, num_envs=2, deployment_mode=False)
+    strict = dataclasses.replace(paper, success_heading=0.5, success_hold_s=0.5)
+    env = make_eval_env(env_cfg, setting_episodes(get_setting("cluttered-easy"), paper), paper,
+                        "cpu", seed=0)  # fmt: skip
+    assert env.cfg.success_heading > np.pi and env.cfg.success_hold_s == 0.0
+    runs = {}
+    for name, cfg in (("paper", paper), ("strict", strict)):
+        runs[name] = evaluate_setting(
+            lambda env: OracleController(env), "cluttered-easy", env_cfg, cfg
+        )[1]
+    assert np.all(runs["paper"]["success"]) and np.all(runs["strict"]["success"])
+    # the oracle turns to the goal yaw and holds only under the strict criterion
+    assert np.all(runs["paper"]["duration_s"] < runs["strict"]["duration_s"])
+    assert np.all(runs["paper"]["final_distance"] < 0.2)
+
+
 def test_policy_eval_is_deterministic_and_reports_anchor_errors():
     from guide.config.rl import get_train_config
     from guide.rl.factory import build_model

@@ -26,6 +26,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=d.episodes, help="episodes per setting")
     p.add_argument("--seed", type=int, default=d.seed, help="evaluation seed (layouts, pairs)")
     p.add_argument("--num-envs", type=int, default=d.num_envs, help="episodes run in parallel")
+    p.add_argument(
+        "--success-heading",
+        type=float,
+        default=d.success_heading,
+        help="yaw error allowed at success [rad]; default pi = any (the paper's SR)",
+    )
+    p.add_argument(
+        "--success-hold-s",
+        type=float,
+        default=d.success_hold_s,
+        help="time to hold success [s]; default 0 = first arrival (0.5 with --success-heading "
+        "0.5 = the training criterion)",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--json", help="write metrics as JSON")
     p.add_argument("--markdown", help="write the tables as markdown")
@@ -58,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
         deterministic=not args.stochastic,
         deployment_mode=not args.no_deployment,
         depth_noise=not args.no_noise,
+        success_heading=args.success_heading,
+        success_hold_s=args.success_hold_s,
     )
     try:
         settings = resolve_settings(args.setting)

@@ -8,6 +8,7 @@ from a seed space disjoint from training seeds (see :func:`layout_seeds`).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from guide.config.base import select
 
@@ -53,7 +54,15 @@ class EvalConfig:
     num_envs: int = 100
     """Episodes simulated in parallel."""
     success_radius: float = 0.2
-    """SR counts an episode when the final distance to the goal is below this [m]."""
+    """SR counts an episode once the base comes within this distance of the goal [m] (the
+    paper's SR: "reaching within a 0.2 m radius of the goal"); the episode ends there and its
+    duration is the arrival time."""
+    success_heading: float = math.pi
+    """... with a yaw error below this [rad]; pi (default) = any heading, the paper's SR. 0.5 is
+    the training success criterion (``EnvConfig.success_heading``), a stricter pose SR."""
+    success_hold_s: float = 0.0
+    """... held for this long [s]; 0 (default) = the first arrival counts, the paper's SR. 0.5
+    is the training criterion (``EnvConfig.success_hold_s``)."""
     halt_radius: float = 0.2
     """Deployment mode: the robot halts when its own estimate ``|g_hat_xy|`` is below this [m]."""
     timeout_s: float = 60.0

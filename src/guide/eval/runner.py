@@ -4,8 +4,9 @@ A setting's episodes (``EvalConfig.layouts`` layouts x ``episodes / layouts`` sp
 are a pure function of ``(setting, EvalConfig.seed)``; the env runs them in fixed-episode mode
 (curricula off), ``num_envs`` at a time. Two passes per setting:
 
-1. the benchmark pass (goal only at t = 0, success = within ``success_distance`` and heading for
-   the hold time, 60 s timeout) gives SR, AT, CR and the anchors' MTE;
+1. the benchmark pass (goal only at t = 0, success = the base within ``success_radius`` of the
+   goal, the paper's SR; ``success_heading`` / ``success_hold_s`` can add the training pose
+   criterion; 60 s timeout) gives SR, AT, CR and the anchors' MTE;
 2. with ``deployment_mode``, the same episodes again, the robot halting as soon as its own
    estimate ``|g_hat_xy| < halt_radius``: FD is the true distance to the goal then (or at the
    timeout when it never halts).
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -210,6 +212,9 @@ def make_eval_env(env_cfg, episodes: list, cfg: EvalConfig, device: str | torch.
         env_cfg,
         episode_length_s=cfg.timeout_s,
         success_distance=cfg.success_radius,
+        # yaw errors are wrapped to [-pi, pi]: a limit of pi (plus float slack) is "any heading"
+        success_heading=cfg.success_heading + (1e-6 if cfg.success_heading >= math.pi else 0.0),
+        success_hold_s=cfg.success_hold_s,
         invalid_action="raise",
     )
     if not cfg.depth_noise:
