@@ -8,16 +8,18 @@ t = 0, deterministic actions; ``guide.eval``). Prints the curve and writes
 ``<out>/run`` holds the TensorBoard logs and checkpoints (``--resume <out>/run/last.pt``
 continues a run). Example (2 CPU cores, about an hour)::
 
-    OMP_NUM_THREADS=2 .venv/bin/python benchmarks/bench_learning.py --minutes 60 --out bench_learning
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_learning.py --minutes 60 --out bench_learning
 
-Curve columns: training iteration, env samples, training wall minutes, cluttered-easy SR [%],
-its mean final distance [m], MTE of the target / spawn / velocity anchors during the evaluation
+Curve columns: training iteration, env samples, training wall minutes, cluttered-easy SR [%]
+(the paper's: arrival within 0.2 m) and pose SR [%] (the training criterion: also heading within
+0.5 rad, held 0.5 s), the mean final distance [m], MTE of the target / spawn / velocity anchors during the evaluation
 episodes [m, m, m/s], and the training-episode success rate and anchor errors (from the rollouts).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import time
@@ -34,8 +36,12 @@ from guide.rl.factory import make_runner
 log = logging.getLogger("bench_learning")
 
 
-def evaluate(runner, env_cfg, episodes: int, layouts: int, seed: int) -> dict:
-    """SR and anchor MTE of the runner's current policy on cluttered-easy (deterministic)."""
+def evaluate(runner, env_cfg, episodes: int, layouts: int, seed: int, pose: bool = False) -> dict:
+    """SR and anchor MTE of the runner's current policy on cluttered-easy (deterministic).
+
+    ``pose``: score with the training success criterion (heading within 0.5 rad, held 0.5 s)
+    instead of the paper's SR (arrival within 0.2 m).
+    """
     from guide.eval.controllers import PolicyController
     from guide.eval.runner import evaluate_setting
 
@@ -44,6 +50,10 @@ def evaluate(runner, env_cfg, episodes: int, layouts: int, seed: int) -> dict:
     cfg = EvalConfig(
         layouts=layouts, episodes=episodes, num_envs=episodes, seed=seed, deployment_mode=False
     )
+    if pose:
+        cfg = dataclasses.replace(
+            cfg, success_heading=env_cfg.success_heading, success_hold_s=env_cfg.success_hold_s
+        )
 
     def factory(env):
         return PolicyController(model, env.num_envs, runner.device, deterministic=True)
@@ -63,7 +73,7 @@ def main() -> None:
     p.add_argument("--preset", default="cpu")
     p.add_argument("--minutes", type=float, default=60.0, help="training wall time [min]")
     p.add_argument("--eval-every", type=float, default=10.0, help="evaluate every ... [min]")
-    p.add_argument("--eval-episodes", type=int, default=32)
+    p.add_argument("--eval-episodes", type=int, default=64)
     p.add_argument("--eval-layouts", type=int, default=8)
     p.add_argument("--eval-seed", type=int, default=0)
     p.add_argument("--seed", type=int, default=0)
@@ -95,11 +105,15 @@ def main() -> None:
     def record() -> None:
         t0 = time.perf_counter()
         m = evaluate(runner, cfg.env, args.eval_episodes, args.eval_layouts, args.eval_seed)
+        m_pose = evaluate(
+            runner, cfg.env, args.eval_episodes, args.eval_layouts, args.eval_seed, pose=True
+        )
         row = {
             "iteration": runner.iteration,
             "samples": runner.iteration * samples_per_it,
             "train_min": train_s / 60.0,
             "eval_sr": m["sr"],
+            "eval_sr_pose": m_pose["sr"],
             "eval_final_distance_m": m["final_distance_m"],
             "eval_mte_target_m": m["mte_target_m"],
             "eval_mte_spawn_m": m["mte_spawn_m"],
@@ -121,7 +135,8 @@ def main() -> None:
             return "-" if v is None else f"{v:.{d}f}"
 
         print(
-            f"it {row['iteration']:5d}  {row['train_min']:6.1f} min  SR {f(row['eval_sr'], 1)} %  "
+            f"it {row['iteration']:5d}  {row['train_min']:6.1f} min  SR {f(row['eval_sr'], 1)} % "
+            f"(pose {f(row['eval_sr_pose'], 1)} %)  "
             f"final d {f(row['eval_final_distance_m'])} m  MTE target {f(row['eval_mte_target_m'])} m "
             f"spawn {f(row['eval_mte_spawn_m'])} m vel {f(row['eval_mte_velocity_mps'])} m/s  "
             f"train success {f(row['train_success'])}  level {f(row['terrain_level'])}  "
@@ -148,6 +163,7 @@ def main() -> None:
 
         keys = [
             "eval_sr",
+            "eval_sr_pose",
             "eval_final_distance_m",
             "eval_mte_target_m",
             "eval_mte_spawn_m",

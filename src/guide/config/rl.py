@@ -184,14 +184,17 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
         runner=RunnerConfig(num_envs=4, iterations=2, save_interval=1, progress=False),
         preset="smoke",
     ),
-    # a 2-core laptop run of about an hour
+    # a 2-core laptop run of about an hour (~1M samples). Departures from Table 3, measured in
+    # 15-min runs (docs/training.md): 3 epochs instead of 5 on 128 envs (the update is ~80 % of
+    # an iteration on CPU; more, fresher data per second) and an anchor-loss weight of 5 (the
+    # estimator is the bottleneck at this budget: cluttered-easy SR 10.9 % -> 21.9 %).
     "cpu": TrainConfig(
         env=ENV_PRESETS["cpu"],
         network=NETWORK_PRESETS["small"],
-        ppo=PPOConfig(),
+        ppo=PPOConfig(num_epochs=3, estimation_coef=5.0),
         # one torch thread: on a shared 2-core CPU two OpenMP threads per process were measured
         # up to ~70x slower per op (barrier spinning); on an idle machine try torch_threads=2
-        runner=RunnerConfig(num_envs=64, iterations=400, save_interval=10, torch_threads=1),
+        runner=RunnerConfig(num_envs=128, iterations=400, save_interval=10, torch_threads=1),
         preset="cpu",
     ),
     # the paper's scale: 2,048 envs on one GPU, Table 3 hyper-parameters
