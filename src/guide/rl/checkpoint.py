@@ -213,6 +213,39 @@ def slim_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     return atomic_save(ckpt, dst)
 
 
+def ship_checkpoint(
+    src: str | os.PathLike | Mapping[str, Any], dst: str | os.PathLike, half: bool = True
+) -> Path:
+    """Write the shipping form of checkpoint ``src`` (a path or a loaded dict) to ``dst``:
+    weights (float16 with ``half``, a quarter of a full checkpoint), value normaliser, config,
+    meta, git hash and iteration; no optimizer state, RNG or carried env state. It is what
+    ``models/`` holds: :func:`load_policy` and ``guide eval`` read it, and a run resumed from
+    it keeps the weights and the iteration count but starts a fresh Adam state and fresh envs."""
+    ckpt = dict(load_checkpoint(src) if not isinstance(src, Mapping) else src)
+    model = {
+        k: (v.half() if half and v.is_floating_point() else v).contiguous()
+        for k, v in ckpt["model"].items()
+    }
+    meta = dict(ckpt.get("meta", {}))
+    meta.update(shipped=True, weights_dtype="float16" if half else "float32")
+    out = {
+        "format_version": FORMAT_VERSION,
+        "iteration": int(ckpt["iteration"]),
+        "model": model,
+        "optimizer": {},
+        "learning_rate": ckpt.get("learning_rate"),
+        "value_norm": ckpt.get("value_norm"),
+        "config": ckpt["config"],
+        "git_hash": ckpt.get("git_hash", ""),
+        "meta": meta,
+        "rng": {},
+        "ranks": [],
+    }
+    if out["learning_rate"] is None:
+        del out["learning_rate"]
+    return atomic_save(out, dst)
+
+
 def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu"):
     """Load a trained actor-critic for evaluation or export.
 

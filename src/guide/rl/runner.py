@@ -375,10 +375,13 @@ class Runner:
             )
         check_model(ckpt["model"], self.model)
         self.model.load_state_dict(ckpt["model"])
-        try:
-            self.ppo.optimizer.load_state_dict(_to_device(ckpt["optimizer"], self.device))
-        except (ValueError, KeyError) as err:
-            raise CheckpointError(f"optimizer state does not fit this model: {err}") from err
+        if ckpt["optimizer"]:
+            try:
+                self.ppo.optimizer.load_state_dict(_to_device(ckpt["optimizer"], self.device))
+            except (ValueError, KeyError) as err:
+                raise CheckpointError(f"optimizer state does not fit this model: {err}") from err
+        else:  # a shipped checkpoint (guide.rl.checkpoint.ship_checkpoint): weights only
+            log.info("checkpoint has no optimizer state: Adam starts fresh")
         self.ppo._set_lr(float(ckpt.get("learning_rate", self.cfg.learning_rate)))
         if self.ppo.value_norm is not None and ckpt.get("value_norm") is not None:
             self.ppo.value_norm.load_state_dict(_to_device(ckpt["value_norm"], self.device))

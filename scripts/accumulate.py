@@ -1,0 +1,55 @@
+"""One round of accumulated training: resume from models/<preset>-<variant>.pt, train, evaluate,
+and ship (optionally commit) the result only when it scores higher. See guide.rl.accumulate.
+
+    python scripts/accumulate.py --preset paper --device cuda --minutes 50 --commit   # a GPU session
+    python scripts/accumulate.py --preset cpu --candidate runs/<run>/last.pt          # score a finished run
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from guide.rl.accumulate import Protocol, accumulate
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--preset", default="cpu", help="training preset (smoke, cpu, paper)")
+    p.add_argument("--variant", default="full")
+    p.add_argument("--models", default="models", help="folder of shipped checkpoints")
+    p.add_argument("--minutes", type=float, default=60.0, help="training wall time [min]")
+    p.add_argument("--candidate", help="score this checkpoint instead of training")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default="runs", help="parent folder of the run directory")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--settings", default="cluttered-easy,maze-easy")
+    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per setting")
+    p.add_argument("--layouts", type=int, default=10, help="evaluation layouts per setting")
+    p.add_argument("--commit", action="store_true", help="git-commit what ships")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    protocol = Protocol(tuple(args.settings.split(",")), args.episodes, args.layouts)
+    res = accumulate(
+        args.preset,
+        args.variant,
+        args.models,
+        args.minutes,
+        args.candidate,
+        protocol,
+        args.device,
+        args.out,
+        seed=args.seed,
+        commit=args.commit,
+    )
+    prev = "none" if res.previous is None else f"{res.previous:.1f} %"
+    verdict = "shipped" if res.shipped else "kept the previous checkpoint"
+    print(f"score {res.score:.1f} % (previous {prev}): {verdict}")
+    for f in res.files:
+        print(f"  {f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,301 @@
+"""Training accumulates: resume from the shipped checkpoint, train, evaluate, ship only if better.
+
+``models/`` holds, per ``<preset>-<variant>``:
+
+- ``<name>.pt``: the shipped checkpoint (:func:`guide.rl.checkpoint.ship_checkpoint`, float16
+  weights; ``guide eval --checkpoint`` and ``guide export`` read it);
+- ``<name>.json``: its record. This holds the evaluation protocol and the metrics per setting,
+  and the score, which is the mean SR over the protocol's settings. It also holds the lineage
+  (every run that improved it: iterations, samples, minutes, git hash, score) and the
+  accumulated training curve;
+- ``<name>-curve.png``, ``<name>-eval.md`` and ``<name>-<setting>_trajectories.png``: its
+  figures.
+
+:func:`accumulate` runs one round:
+1. Resume from ``<name>.pt`` when it exists (weights, value normaliser and iteration; fresh
+   Adam and envs), or start from scratch.
+2. Train for a wall-time budget.
+3. Ship the result to a candidate file and evaluate *that file* (so the record describes the
+   float16 weights that ship) under the protocol.
+4. Evaluate the previous checkpoint too, under the same protocol, unless its record already
+   holds that protocol.
+5. Replace ``<name>.pt`` only when the candidate scores higher.
+
+With ``commit``, the new files are committed with git. ``scripts/accumulate.py`` is the command
+line; a GPU session runs ``python scripts/accumulate.py --preset paper --device cuda --minutes
+50 --commit``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+log = logging.getLogger(__name__)
+
+CURVE_KEYS = (
+    "episode/success",
+    "episode/final_distance",
+    "anchor/goal_error_m",
+    "anchor/spawn_error_m",
+    "anchor/vel_error",
+    "perf/samples_per_s",
+)
+"""Training statistics kept in the accumulated curve (per logged iteration)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """How a candidate is scored: the benchmark settings and episode counts (``guide.eval``)."""
+
+    settings: tuple[str, ...] = ("cluttered-easy", "maze-easy")
+    episodes: int = 100
+    layouts: int = 10
+    seed: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "settings": list(self.settings)}
+
+
+@dataclasses.dataclass
+class RoundResult:
+    """What one :func:`accumulate` round did."""
+
+    shipped: bool
+    """True when the candidate replaced (or became) ``<name>.pt``."""
+    score: float
+    """Mean SR [%] of the candidate over the protocol's settings."""
+    previous: float | None
+    """The shipped checkpoint's score before this round (None: there was none)."""
+    metrics: dict[str, dict[str, Any]]
+    """The candidate's metrics per setting."""
+    files: list[Path]
+    """Files written under ``models/`` (empty when nothing shipped)."""
+    run_dir: Path | None
+    """The training run's directory (None with a given candidate)."""
+
+
+def _evaluate(path: Path, protocol: Protocol, device: str, plots: Path | None = None) -> dict:
+    from guide.config.eval import EvalConfig
+    from guide.eval.report import controller_factory, run_benchmark
+
+    cfg = EvalConfig(
+        layouts=protocol.layouts,
+        episodes=protocol.episodes,
+        num_envs=min(protocol.episodes, 128),
+        seed=protocol.seed,
+        deployment_mode=False,
+    )
+    factory, env_cfg, _ = controller_factory(str(path), None, device, True, protocol.seed)
+    with torch.no_grad():
+        return run_benchmark(factory, env_cfg, protocol.settings, cfg, device, plots, samples=6)
+
+
+def _score(metrics: Mapping[str, Mapping[str, Any]]) -> float:
+    return float(sum(m["sr"] for m in metrics.values()) / max(len(metrics), 1))
+
+
+def _git(*args: str, cwd: Path) -> str:
+    return subprocess.run(
+        ["git", *args], cwd=cwd, check=True, capture_output=True, text=True
+    ).stdout.strip()
+
+
+def _curve_points(
+    history: Sequence[Mapping[str, float]], samples_per_it: int, base_samples: int, every: int
+) -> list[dict[str, float]]:
+    points = []
+    for i, h in enumerate(history):
+        if i % every and i != len(history) - 1:
+            continue
+        p = {"samples": float(base_samples + int(h.get("iteration", i + 1)) * samples_per_it)}
+        p.update({k: float(h[k]) for k in CURVE_KEYS if k in h})
+        points.append(p)
+    return points
+
+
+def _save_curve(curve: Sequence[Mapping[str, float]], path: Path) -> Path | None:
+    from guide.eval.plots import save_learning_curve
+
+    keys = [k for k in CURVE_KEYS if any(k in p for p in curve)]
+    if len(curve) < 2 or not keys:
+        return None
+    hist = {"samples": [p["samples"] for p in curve]}
+    for k in keys:
+        hist[k] = [p.get(k, float("nan")) for p in curve]
+    return save_learning_curve(hist, path, "samples")
+
+
+def accumulate(
+    preset: str,
+    variant: str = "full",
+    models_dir: str | os.PathLike = "models",
+    minutes: float = 60.0,
+    candidate: str | os.PathLike | None = None,
+    protocol: Protocol | None = None,
+    device: str = "cpu",
+    out: str | os.PathLike = "runs",
+    overrides: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    commit: bool = False,
+    progress: bool = True,
+) -> RoundResult:
+    """One accumulation round (see the module docstring).
+
+    Args:
+        preset, variant: the training preset and ablation variant; ``models/<preset>-<variant>``.
+        models_dir: where shipped checkpoints and their records live.
+        minutes: training wall-time budget of this round.
+        candidate: skip training and consider this checkpoint instead (e.g. a finished run).
+        protocol: the scoring protocol (default :class:`Protocol`).
+        device: torch device for training and evaluation.
+        out: parent folder of the training run directory.
+        overrides: extra dotted config overrides for the training run.
+        seed: run seed (envs, noise, mini-batch order).
+        commit: ``git add`` + ``git commit`` the shipped files (the models folder must lie in a
+            git work tree).
+        progress: show the training progress bar.
+    """
+    from guide.config.base import override
+    from guide.config.rl import get_train_config
+    from guide.eval.report import write_results
+    from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
+    from guide.rl.factory import default_run_dir, make_runner
+
+    protocol = protocol or Protocol()
+    models = Path(models_dir)
+    models.mkdir(parents=True, exist_ok=True)
+    name = f"{preset}-{variant}"
+    shipped_pt, record_path = models / f"{name}.pt", models / f"{name}.json"
+    record: dict[str, Any] = json.loads(record_path.read_text()) if record_path.is_file() else {}
+
+    run_dir: Path | None = None
+    history: list[dict[str, float]] = []
+    if candidate is None:
+        cfg = get_train_config(preset)
+        over: dict[str, Any] = {
+            "variant": variant,
+            "seed": seed,
+            "runner.device": device,
+            "runner.iterations": 10**9,
+            "runner.max_time_s": minutes * 60.0,
+            "runner.progress": progress,
+            "runner.run_name": f"{name}-accumulate-{_dt.datetime.now(_dt.UTC):%Y%m%d-%H%M%S}",
+            "runner.out": str(out),
+        }
+        over.update(overrides or {})
+        cfg = override(cfg, over)
+        runner = make_runner(cfg, default_run_dir(cfg))
+        run_dir = runner.run_dir
+        if shipped_pt.is_file():
+            log.info("resuming from the shipped %s", shipped_pt)
+            runner.load(load_checkpoint(shipped_pt, device), strict_config=False)
+        else:
+            log.info("no %s yet: training from scratch", shipped_pt)
+        start_iteration = runner.iteration
+        runner.learn()
+        runner.close()
+        history = [h for h in runner.history if h.get("iteration", 0) > start_iteration]
+        assert runner.last_checkpoint is not None
+        candidate = runner.last_checkpoint
+    cand = load_checkpoint(candidate)
+    ccfg = cand["config"]
+    samples_per_it = (
+        int(ccfg["ppo"]["num_steps"])
+        * int(cand["meta"].get("num_envs", 1))
+        * int(cand["meta"].get("world_size", 1))
+    )
+
+    tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=models))
+    try:
+        cand_pt = ship_checkpoint(cand, tmp / f"{name}.pt")
+        plots = tmp / "plots"
+        metrics = _evaluate(cand_pt, protocol, device, plots)
+        score = _score(metrics)
+        previous: float | None = None
+        if shipped_pt.is_file():
+            if record.get("protocol") == protocol.as_dict() and "score" in record:
+                previous = float(record["score"])
+            else:
+                previous = _score(_evaluate(shipped_pt, protocol, device))
+        log.info(
+            "candidate %s: score %.1f %% (previous %s)",
+            candidate,
+            score,
+            "none" if previous is None else f"{previous:.1f} %",
+        )
+        if previous is not None and score <= previous:
+            return RoundResult(False, score, previous, metrics, [], run_dir)
+
+        os.replace(cand_pt, shipped_pt)
+        files = [shipped_pt, record_path]
+        lineage = list(record.get("lineage", []))
+        base_samples = int(lineage[-1]["samples_total"]) if lineage else 0
+        round_samples = int(cand["iteration"]) - int(lineage[-1]["iteration"] if lineage else 0)
+        lineage.append(
+            {
+                "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                "git": cand.get("git_hash", ""),
+                "run_dir": str(run_dir) if run_dir else str(candidate),
+                "iteration": int(cand["iteration"]),
+                "samples_total": base_samples + max(round_samples, 0) * samples_per_it,
+                "minutes": None if history == [] else minutes,
+                "device": device,
+                "score": score,
+            }
+        )
+        curve = list(record.get("curve", []))
+        if history:
+            every = max(1, len(history) // 200)
+            curve += _curve_points(history, samples_per_it, base_samples, every)
+        new_record = {
+            "name": name,
+            "preset": preset,
+            "variant": variant,
+            "protocol": protocol.as_dict(),
+            "score": score,
+            "metrics": metrics,
+            "lineage": lineage,
+            "curve": curve,
+        }
+        record_path.write_text(json.dumps(new_record, indent=1, default=float))
+        curve_png = _save_curve(curve, models / f"{name}-curve.png")
+        if curve_png:
+            files.append(curve_png)
+        eval_md = models / f"{name}-eval.md"
+        write_results(
+            {f"GUIDE ({name})": metrics}, None, eval_md, extra={"protocol": protocol.as_dict()}
+        )
+        files.append(eval_md)
+        for png in sorted(plots.glob("*_trajectories.png")):
+            dst = models / f"{name}-{png.name}"
+            shutil.copyfile(png, dst)
+            files.append(dst)
+        if commit:
+            root = Path(_git("rev-parse", "--show-toplevel", cwd=models))
+            rel = [str(f.resolve().relative_to(root)) for f in files]
+            _git("add", *rel, cwd=root)
+            _git(
+                "commit",
+                "-m",
+                f"models: {name} scores {score:.1f} % SR "
+                f"(was {'none' if previous is None else f'{previous:.1f} %'}), "
+                f"iteration {int(cand['iteration'])}",
+                "--",
+                *rel,
+                cwd=root,
+            )
+        return RoundResult(True, score, previous, metrics, files, run_dir)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

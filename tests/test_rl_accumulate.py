@@ -1,0 +1,87 @@
+"""Training accumulates: a round ships when there is nothing to beat, the next resumes from the
+shipped checkpoint and ships only when it scores higher; shipped checkpoints load and resume."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+from guide.rl.accumulate import Protocol, accumulate
+from guide.rl.checkpoint import load_checkpoint, load_policy, ship_checkpoint
+
+PROTOCOL = Protocol(settings=("cluttered-easy",), episodes=2, layouts=1)
+FAST = {"runner.iterations": 2, "runner.tensorboard": False, "env.episode_length_s": 2.0}
+
+
+def test_rounds_resume_from_the_shipped_checkpoint_and_ship_only_improvements(tmp_path):
+    models = tmp_path / "models"
+    kw = dict(models_dir=models, protocol=PROTOCOL, out=tmp_path / "runs", progress=False)
+    first = accumulate("smoke", minutes=5.0, overrides=FAST, **kw)
+    assert first.shipped and first.previous is None
+    shipped = models / "smoke-full.pt"
+    record = json.loads((models / "smoke-full.json").read_text())
+    assert record["score"] == first.score and record["protocol"]["episodes"] == 2
+    assert len(record["lineage"]) == 1 and record["lineage"][0]["iteration"] == 2
+    assert (models / "smoke-full-eval.md").is_file()
+    ck = load_checkpoint(shipped)
+    assert ck["meta"]["shipped"] and all(
+        v.dtype == torch.float16 for v in ck["model"].values() if v.is_floating_point()
+    )
+    before = shipped.read_bytes()
+
+    # the second round starts at the shipped iteration and trains two more
+    second = accumulate("smoke", minutes=5.0, overrides={**FAST, "runner.iterations": 4}, **kw)
+    assert second.previous == first.score
+    assert load_checkpoint(second.run_dir / "last.pt")["iteration"] == 4
+    if second.shipped:
+        assert second.score > first.score
+        assert json.loads((models / "smoke-full.json").read_text())["lineage"][-1]["iteration"] == 4
+    else:  # not better: the shipped file and its record are untouched
+        assert shipped.read_bytes() == before
+        assert json.loads((models / "smoke-full.json").read_text()) == record
+    assert not [p for p in models.iterdir() if p.name.startswith(".")]  # no candidate left over
+
+
+def test_shipped_checkpoint_is_a_quarter_and_acts_like_the_original(tmp_path):
+    from guide.cli.train import main as train_main
+
+    out = tmp_path / "runs"
+    assert train_main(["--preset", "smoke", "--out", str(out), "--runner.run-name", "r"]) == 0
+    full = out / "r" / "last.pt"
+    small = ship_checkpoint(full, tmp_path / "s.pt")
+    assert small.stat().st_size < 0.4 * full.stat().st_size
+    a, _ = load_policy(full)
+    b, _ = load_policy(small)
+    for (k, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert pb.dtype == pa.dtype, k  # loaded back into the float32 model
+        torch.testing.assert_close(pa, pb, atol=2e-3, rtol=1e-3)
+
+
+def test_a_finished_run_can_be_scored_and_committed(tmp_path):
+    import subprocess
+
+    from guide.cli.train import main as train_main
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    for args in (["init", "-q"], ["config", "user.email", "t@t"], ["config", "user.name", "t"]):
+        subprocess.run(["git", *args], cwd=repo, check=True)
+    out = tmp_path / "runs"
+    assert train_main(["--preset", "smoke", "--out", str(out), "--runner.run-name", "r"]) == 0
+    res = accumulate(
+        "smoke",
+        models_dir=repo / "models",
+        candidate=out / "r" / "last.pt",
+        protocol=PROTOCOL,
+        commit=True,
+    )
+    assert res.shipped and res.run_dir is None
+    tracked = subprocess.run(
+        ["git", "ls-files"], cwd=repo, check=True, capture_output=True, text=True
+    ).stdout.split()
+    assert "models/smoke-full.pt" in tracked and "models/smoke-full.json" in tracked
+    msg = subprocess.run(
+        ["git", "log", "-1", "--format=%s"], cwd=repo, check=True, capture_output=True, text=True
+    ).stdout
+    assert msg.startswith("models: smoke-full scores")
