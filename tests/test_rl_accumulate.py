@@ -85,3 +85,26 @@ def test_a_finished_run_can_be_scored_and_committed(tmp_path):
         ["git", "log", "-1", "--format=%s"], cwd=repo, check=True, capture_output=True, text=True
     ).stdout
     assert msg.startswith("models: smoke-full scores")
+
+
+def test_demo_reports_the_shipped_checkpoint_beside_its_own_run(tmp_path):
+    from guide.cli.train import main as train_main
+    from guide.eval.demo import DemoConfig, run_demo
+
+    out = tmp_path / "runs"
+    assert train_main(["--preset", "smoke", "--out", str(out), "--runner.run-name", "r"]) == 0
+    shipped = ship_checkpoint(out / "r" / "last.pt", tmp_path / "smoke-full.pt")
+    cfg = DemoConfig(
+        out=str(tmp_path / "report"),
+        minutes=0.05,
+        preset="smoke",
+        settings=("cluttered-easy",),
+        layouts=1,
+        episodes=2,
+        baselines=False,
+        shipped=str(shipped),
+    )
+    report = run_demo(cfg).read_text()
+    assert "shipped smoke-full.pt" in report and "GUIDE (full)" in report
+    results = json.loads((tmp_path / "report" / "results.json").read_text())
+    assert any("shipped" in row for row in results)

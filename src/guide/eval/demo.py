@@ -62,6 +62,10 @@ class DemoConfig:
     """Episodes per setting."""
     baselines: bool = True
     """Also evaluate the oracle and classical baselines on the same suite."""
+    shipped: str = "auto"
+    """Also evaluate this shipped checkpoint (``models/``, see ``guide.rl.accumulate``) on the
+    same suite, as the reference of what longer training reaches; ``"auto"`` =
+    ``models/<preset>-<variant>.pt`` of this checkout when it exists, ``""`` = none."""
     threads: int = 0
     """torch threads; 0 = torch's default (all cores)."""
 
@@ -108,6 +112,20 @@ def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
     return Path(runner.last_checkpoint), history
 
 
+def shipped_checkpoint(cfg: DemoConfig) -> Path | None:
+    """The shipped checkpoint the demo compares against (see :attr:`DemoConfig.shipped`)."""
+    if not cfg.shipped:
+        return None
+    if cfg.shipped != "auto":
+        path = Path(cfg.shipped)
+        if not path.is_file():
+            raise FileNotFoundError(f"shipped checkpoint {cfg.shipped!r} does not exist")
+        return path
+    root = Path(__file__).resolve().parents[3]  # src/guide/eval/demo.py -> the checkout
+    path = root / "models" / f"{cfg.preset}-{cfg.variant}.pt"
+    return path if path.is_file() else None
+
+
 def _curve(history: list[dict[str, float]]) -> dict[str, list[float]]:
     curve: dict[str, list[float]] = {"iteration": [float(i + 1) for i in range(len(history))]}
     for key in CURVE_KEYS:
@@ -152,11 +170,16 @@ def run_demo(cfg: DemoConfig) -> Path:
     ecfg = EvalConfig(layouts=cfg.layouts, episodes=cfg.episodes, num_envs=cfg.episodes)
     results: dict[str, dict[str, Any]] = {}
     rows: list[tuple[str | None, str | None, Path | None]] = [(str(ckpt), None, out / "policy")]
+    shipped = shipped_checkpoint(cfg)
+    if shipped is not None:
+        rows.append((str(shipped), None, None))
     if cfg.baselines:
         rows += [(None, "oracle", out / "oracle"), (None, "classical", None)]
     t1 = time.perf_counter()
     for checkpoint, baseline, plots in rows:
         factory, env_cfg, name = controller_factory(checkpoint, baseline, "cpu")
+        if shipped is not None and checkpoint == str(shipped):
+            name = f"GUIDE ({cfg.variant}, shipped {shipped.name})"
         results[name] = run_benchmark(
             factory, env_cfg, cfg.settings, ecfg, "cpu", plots, progress=progress
         )
@@ -169,6 +192,7 @@ def run_demo(cfg: DemoConfig) -> Path:
         "iterations": len(history),
         "eval_minutes": eval_s / 60.0,
         "checkpoint": str(ckpt),
+        "shipped": str(shipped) if shipped is not None else None,
         "demo": dataclasses.asdict(cfg),
     }
     md = write_results(results, out / "results.json", out / "results.md", extra=meta)
@@ -209,6 +233,14 @@ def _report_text(
         "",
         "## Benchmark (reduced suite)",
         "",
+    ]
+    if meta.get("shipped"):
+        lines += [
+            f"The shipped row is `{meta['shipped']}`, the best checkpoint of longer, accumulated "
+            "training (its record and figures sit beside it; `scripts/accumulate.py`).",
+            "",
+        ]
+    lines += [
         md,
         "",
     ]
