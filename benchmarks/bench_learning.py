@@ -19,6 +19,7 @@ episodes [m, m, m/s], and the training-episode success rate and anchor errors (f
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
 import json
 import logging
@@ -81,6 +82,14 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=0)
     p.add_argument("--out", default="bench_learning")
     p.add_argument("--resume", default=None, help="continue from this checkpoint")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="dotted config override, VALUE a Python literal (repeatable), e.g. "
+        "--set env.curriculum.goal_distance_init='(1.0, 6.0)'",
+    )
     args = p.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.threads:
@@ -89,6 +98,14 @@ def main() -> None:
     over = {"seed": args.seed, "runner.progress": False, "runner.iterations": 10**9}
     if args.num_envs:
         over["runner.num_envs"] = args.num_envs
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            p.error(f"--set wants KEY=VALUE, got {item!r}")
+        try:
+            over[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            over[key] = value  # a bare string
     cfg = override(get_train_config(args.preset), over)
     runner = make_runner(cfg, out / "run")
     curve_path = out / "learning_curve.json"

@@ -29,6 +29,7 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=3, help="timed iterations per size")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
+    p.add_argument("--epochs", type=int, default=0, help="PPO epochs (0: the preset's)")
     p.add_argument("--json", help="write the figures here")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -40,6 +41,8 @@ def main() -> None:
             get_train_config(args.preset),
             {"runner.num_envs": n, "runner.device": args.device, "runner.progress": False},
         )
+        if args.epochs:
+            cfg = override(cfg, {"ppo.num_epochs": args.epochs})
         t0 = time.perf_counter()
         runner = make_runner(cfg)
         build_s = time.perf_counter() - t0
@@ -49,6 +52,7 @@ def main() -> None:
         samples = cfg.ppo.num_steps * n
         res = {
             "num_envs": n,
+            "num_epochs": cfg.ppo.num_epochs,
             "samples_per_iteration": samples,
             "build_s": build_s,
             "iteration_s": mean["perf/iteration_s"],
@@ -62,7 +66,7 @@ def main() -> None:
         }
         results[str(n)] = res
         print(
-            f"{args.preset} N={n:5d} threads={torch.get_num_threads()}: "
+            f"{args.preset} N={n:5d} epochs={cfg.ppo.num_epochs} threads={torch.get_num_threads()}: "
             f"{res['samples_per_s']:8.1f} samples/s whole iteration "
             f"({res['iteration_s']:.2f} s = collect {res['collect_s']:.2f} s "
             f"[env {res['env_s']:.2f} s] + update {res['update_s']:.2f} s); "
