@@ -135,7 +135,7 @@ def test_onnx_matches_torch_act_over_sequences_with_resets(exported, batch):
 
 def test_export_records_parity_and_refuses_bad_requests(exported, tmp_path):
     model, path, meta = exported
-    assert meta["parity"]["max_abs_diff"] < 1e-5
+    assert meta["parity"]["max_scaled_diff"] < 1e-5
     with pytest.raises(ConfigError, match="opset"):
         export_onnx(model, train_cfg(), tmp_path / "x.onnx", ExportConfig(opset=13))
     oracle = GuideActorCritic(TINY, "gt-train", OBS_SHAPES)
@@ -145,6 +145,22 @@ def test_export_records_parity_and_refuses_bad_requests(exported, tmp_path):
         export_onnx(model, train_cfg(variant="no-spawn"), tmp_path / "z.onnx")
     with pytest.raises(ValueError, match="tolerance"):
         export_onnx(model, train_cfg(), tmp_path / "w.onnx", ExportConfig(parity_tolerance=-1.0))
+
+
+def test_the_shipped_trained_checkpoint_exports(tmp_path):
+    """A trained depth CNN gives frame features of O(100) on the self-check's random frames
+    (float32 ulp ~1e-5 there): the check scales differences above 1, so the shipped
+    ``models/cpu-full.pt`` exports (it did not under a purely absolute 1e-5)."""
+    from pathlib import Path
+
+    from guide.rl.checkpoint import load_policy
+
+    shipped = Path(__file__).resolve().parents[1] / "models" / "cpu-full.pt"
+    if not shipped.is_file():
+        pytest.skip("no shipped checkpoint in this checkout")
+    model, cfg = load_policy(shipped)
+    meta = export_onnx(model, cfg, tmp_path / "shipped.onnx")
+    assert meta["parity"]["max_scaled_diff"] < 1e-5
 
 
 def test_export_leaves_model_mode_alone(tmp_path):

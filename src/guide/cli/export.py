@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"wrote {args.out} ({size_kb:.0f} KiB): variant {meta['variant']}, "
         f"anchors {','.join(meta['anchors']['names']) or '-'}, "
-        f"{len(meta['state'])} state tensors, parity {meta['parity']['max_abs_diff']:.1e}, "
+        f"{len(meta['state'])} state tensors, parity {meta['parity']['max_scaled_diff']:.1e}, "
         f"git {meta['git_hash'][:12]}{'+dirty' if meta['git_dirty'] else ''}"
     )
     return 0

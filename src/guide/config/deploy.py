@@ -19,8 +19,9 @@ class ExportConfig:
     """ONNX opset version passed to ``torch.onnx.export`` (must be >= 17)."""
 
     parity_tolerance: float = 1e-5
-    """Largest allowed |onnxruntime - torch| over the export self-check, in output units
-    (m/s, rad/s, m, rad). Export fails above it."""
+    """Largest allowed ``|onnxruntime - torch| / max(1, |torch|)`` over the export self-check:
+    absolute in output units (m/s, rad/s, m, rad) for values up to 1, relative above (the
+    recurrent state). Export fails above it."""
 
     parity_steps: int = 6
     """Recurrent steps (with one state reset half-way) run by the export self-check."""

@@ -325,11 +325,14 @@ def parity_check(
     seed: int = 0,
     reset_steps: Sequence[int] | None = None,
 ) -> float:
-    """Max |onnxruntime - torch| over ``steps`` recurrent steps of random batch-1 inputs.
+    """Max ``|onnxruntime - torch| / max(1, |torch|)`` over ``steps`` recurrent steps of random
+    batch-1 inputs.
 
     Both run the same random observations; their own state outputs are fed back, and both are
     reset to the initial state at ``reset_steps`` (default: once, at ``steps // 2``). Returns the
-    largest absolute difference over all outputs (action, anchors and states) and steps.
+    largest difference over all outputs (action, anchors and states) and steps: absolute for
+    values up to 1 (actions, anchors), relative above (a trained depth-feature state reaches
+    ~200 on random frames, where one float32 ulp is already 1.5e-5).
     """
     import onnxruntime as ort
 
@@ -354,7 +357,9 @@ def parity_check(
             feed.update({e["input"]: s for e, s in zip(spec.state, st_o)})
             got = sess.run(list(spec.outputs), feed)
             for r, g in zip(ref, got):
-                worst = max(worst, float(np.max(np.abs(r - g))) if r.size else 0.0)
+                if r.size:
+                    err = np.abs(r - g) / np.maximum(1.0, np.abs(r))
+                    worst = max(worst, float(np.max(err)))
             st_t = [torch.as_tensor(x) for x in ref[n:]]
             st_o = list(got[n:])
     return worst
@@ -441,7 +446,7 @@ def export_onnx(
         spec,
         cfg,
         variant,
-        parity={"max_abs_diff": worst, "tolerance": ecfg.parity_tolerance},
+        parity={"max_scaled_diff": worst, "tolerance": ecfg.parity_tolerance},
         git=git,
     )
     md.write_metadata(path, meta)

@@ -260,6 +260,7 @@ def accumulate(
             every = max(1, len(history) // 200)
             curve += _curve_points(history, samples_per_it, base_samples, every)
         new_record = {
+            **record,  # keys this code does not write (notes, eval curves) carry over
             "name": name,
             "preset": preset,
             "variant": variant,
