@@ -169,17 +169,19 @@ def run_demo(cfg: DemoConfig) -> Path:
 
     ecfg = EvalConfig(layouts=cfg.layouts, episodes=cfg.episodes, num_envs=cfg.episodes)
     results: dict[str, dict[str, Any]] = {}
-    rows: list[tuple[str | None, str | None, Path | None]] = [(str(ckpt), None, out / "policy")]
+    # (checkpoint, baseline, plot folder, row name; None = the controller's own name)
+    rows: list[tuple[str | None, str | None, Path | None, str | None]] = [
+        (str(ckpt), None, out / "policy", None)
+    ]
     shipped = shipped_checkpoint(cfg)
     if shipped is not None:
-        rows.append((str(shipped), None, None))
+        rows.append((str(shipped), None, None, f"GUIDE ({cfg.variant}, shipped {shipped.name})"))
     if cfg.baselines:
-        rows += [(None, "oracle", out / "oracle"), (None, "classical", None)]
+        rows += [(None, "oracle", out / "oracle", None), (None, "classical", None, None)]
     t1 = time.perf_counter()
-    for checkpoint, baseline, plots in rows:
+    for checkpoint, baseline, plots, label in rows:
         factory, env_cfg, name = controller_factory(checkpoint, baseline, "cpu")
-        if shipped is not None and checkpoint == str(shipped):
-            name = f"GUIDE ({cfg.variant}, shipped {shipped.name})"
+        name = label or name
         results[name] = run_benchmark(
             factory, env_cfg, cfg.settings, ecfg, "cpu", plots, progress=progress
         )

@@ -207,7 +207,8 @@ def accumulate(
         runner.learn()
         runner.close()
         history = [h for h in runner.history if h.get("iteration", 0) > start_iteration]
-        assert runner.last_checkpoint is not None
+        if runner.last_checkpoint is None:
+            raise RuntimeError(f"the training run {run_dir} wrote no checkpoint")
         candidate = runner.last_checkpoint
     cand = load_checkpoint(candidate)
     ccfg = cand["config"]
