@@ -4,6 +4,7 @@ Examples::
 
     guide eval --checkpoint runs/cpu/last.pt --setting all --json out.json --plots plots/
     guide eval --baseline oracle --setting maze-hard --layouts 10 --episodes 100
+    guide eval --checkpoint models/cpu-full.pt --drive oracle --setting all --no-deployment
     guide eval --checkpoint runs/cpu/last.pt --setting cluttered-easy --backend mujoco
 """
 
@@ -19,7 +20,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="guide eval", description=__doc__.split("\n\n")[0])
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="checkpoint of a training run (e.g. runs/<run>/last.pt)")
-    src.add_argument("--baseline", choices=("oracle", "classical"), help="a non-learned baseline")
+    src.add_argument(
+        "--baseline", choices=("oracle", "classical", "explorer"), help="a non-learned baseline"
+    )
+    p.add_argument(
+        "--drive",
+        choices=("oracle", "classical", "explorer"),
+        help="with --checkpoint: this baseline drives and the checkpoint only estimates its "
+        "anchors (the estimator's MTE along the baseline's trajectories)",
+    )
     p.add_argument("--setting", default="all", choices=(*SETTINGS, "all"))
     d = EvalConfig()
     p.add_argument("--layouts", type=int, default=d.layouts, help="layouts per setting")
@@ -56,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.drive and not args.checkpoint:
+        print("guide eval: --drive needs --checkpoint", file=sys.stderr)
+        return 2
     if args.stochastic and args.deterministic:
         print("guide eval: --stochastic and --deterministic exclude each other", file=sys.stderr)
         return 2
@@ -77,8 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         settings = resolve_settings(args.setting)
         factory, env_cfg, row = controller_factory(
-            args.checkpoint, args.baseline, args.device, cfg.deterministic, cfg.seed
-        )
+            args.checkpoint, args.baseline, args.device, cfg.deterministic, cfg.seed,
+            args.drive,
+        )  # fmt: skip
     except (ValueError, FileNotFoundError) as err:
         print(f"guide eval: {err}", file=sys.stderr)
         return 2

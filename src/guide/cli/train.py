@@ -108,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     if known.resume:  # check before building anything: a mismatch names the differing fields
         ckpt = load_checkpoint(known.resume, device)
         check_config(ckpt["config"], to_dict(cfg), ignore=("runner", "preset"))
+    if tuple(cfg.stages) != ("ppo",):
+        if ctx.enabled:
+            raise ConfigError(f"the stages {cfg.stages} run in one process; use --stages ppo")
+        return _run_stages(cfg, run_dir, device, known.resume, ckpt)
     runner = make_runner(cfg, run_dir if ctx.is_main else None, ctx, device)
     if ckpt is not None:
         runner.load(ckpt, strict_config=False)
@@ -129,6 +133,24 @@ def main(argv: list[str] | None = None) -> int:
     if ctx.is_main:
         log.info("done: %s (iteration %d)", runner.last_checkpoint, runner.iteration)
     return 0
+
+
+def _run_stages(cfg: TrainConfig, run_dir: Path, device, resume: str | None, ckpt) -> int:
+    """A multi-stage recipe (``guide.workflows.recipe``). ``--resume`` with a stage checkpoint
+    of a run continues that run; with any other checkpoint (a shipped model) the first stage
+    starts from its weights."""
+    from guide.workflows.recipe import run_recipe, stage_checkpoint_names
+
+    in_run = resume is not None and Path(resume).name in stage_checkpoint_names(cfg)
+    result = run_recipe(
+        cfg,
+        run_dir,
+        device,
+        resume=in_run,
+        init_weights=ckpt["model"] if ckpt is not None and not in_run else None,
+    )
+    log.info("run directory: %s; last checkpoint %s", run_dir, result.checkpoint)
+    return 1 if result.stopped else 0
 
 
 if __name__ == "__main__":

@@ -161,7 +161,10 @@ class CurriculumConfig:
     goal_success_rate: float = 0.6
     """Promote the goal range when the success-rate average over ended episodes exceeds this."""
     goal_window: int = 200
-    """Ended episodes between two checks of the goal curriculum [episodes]."""
+    """Ended episodes between two checks of the goal curriculum, at least [episodes]."""
+    goal_window_per_env: float = 2.0
+    """... and at least this many per env (the window scales with ``num_envs``: 4,096 ended
+    episodes at 2,048 envs, 200 at 64) [episodes per env]."""
 
     def __post_init__(self) -> None:
         if self.terrain_levels < 1 or self.terrain_columns < 1:
@@ -247,6 +250,10 @@ class EnvConfig:
     invalid_action: str = "raise"
     """Non-finite actions: ``"raise"`` (ValueError naming the envs) or ``"zero"`` (zero twist,
     counted in ``extras["log"]["invalid_actions"]``)."""
+    render_depth: bool = True
+    """Render depth frames. False leaves ``depth`` at zeros (the far-plane value is not
+    meaningful then): for stages that train only the proprio-driven estimator, about twice as
+    fast per step."""
     depth_backend: str = "extrusion"
     """Depth renderer backend (both are Warp kernels): ``"extrusion"`` (closed-form rays against
     the tile's vertical boxes, exact for guide terrains, fastest on CPU) or ``"warp"``

@@ -48,6 +48,10 @@ class NetworkConfig:
     input_scaling: bool = True
     """Map every input by fixed physical scales (``guide.networks.scaling``) before the
     encoders: episode time, joint velocities and metre-sized goal offsets come in O(1)."""
+    time_saturation_s: float = 0.0
+    """Clamp the episode-time input of the actor at this many seconds; 0 = no clamp. For a
+    preset that trains shorter episodes than the 60 s benchmark (``cpu-ppo``: 20 s), so the
+    policy never sees a time it was not trained on."""
     init_log_std: float = -0.5
     """Initial value of the state-independent log standard deviation of each action (log of
     m/s or rad/s)."""

@@ -68,9 +68,18 @@ class PPOConfig:
     single-critic variant trains one critic on ``sum_k w_k r^k``."""
     adv_eps: float = 1e-8
     """Added to the advantage standard deviation."""
+    critic_warmup_iterations: int = 0
+    """First iterations of the stage that train only the critics (actor, estimator and
+    ``log_std`` frozen, learning rate not adapted): after a warm start, the policy's first
+    updates then use fitted values instead of a random critic's."""
+    warm_start_std: float = 0.2
+    """Action standard deviation [m/s, rad/s] the policy starts the PPO stage with after a
+    warm start (an imitation stage leaves ``log_std`` untrained)."""
 
     def __post_init__(self) -> None:
         positive = ("num_steps", "num_epochs", "num_mini_batches")
+        if self.critic_warmup_iterations < 0 or self.warm_start_std <= 0:
+            raise ConfigError("ppo.critic_warmup_iterations >= 0 and warm_start_std > 0 needed")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"ppo.{name} must be >= 1; got {getattr(self, name)}")
@@ -135,6 +144,96 @@ class RunnerConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class EstimatorConfig:
+    """Stage ``estimator``: supervised pretraining of the spatial-anchor estimator (proprio
+    encoder, its GRU, the three heads) on rollouts of a randomized scripted driver
+    (``guide.envs.teachers.ExcitationDriver``); no depth, no actor, no critic."""
+
+    iterations: int = 200
+    """Chunks to collect and train on (stop early with ``max_time_s``)."""
+    max_time_s: float = 0.0
+    """Wall-time budget of the stage [s]; 0 = no limit."""
+    num_envs: int = 256
+    """Parallel envs of the stage (cheap: no depth rendering)."""
+    num_steps: int = 50
+    """Policy steps per chunk; the GRU state carries over from chunk to chunk (the envs run
+    whole episodes), gradients flow within a chunk."""
+    episode_length_s: float = 60.0
+    """Episode length [s]: the evaluation's, so the estimator sees late-episode states."""
+    num_epochs: int = 2
+    """Passes over each chunk."""
+    num_mini_batches: int = 4
+    """Mini-batches (of whole env sequences) per pass."""
+    learning_rate: float = 1e-3
+    """Adam learning rate."""
+    max_grad_norm: float = 1.0
+    """Gradient-norm clip."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_envs", "num_steps", "num_epochs", "num_mini_batches"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"estimator.{name} must be >= 1; got {getattr(self, name)}")
+        if self.iterations < 0 or self.learning_rate <= 0:
+            raise ConfigError("estimator.iterations must be >= 0 and learning_rate > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class DaggerConfig:
+    """Stage ``dagger``: imitation of the privileged teacher (``guide.envs.teachers``) at the
+    states the student reaches, plus the anchor loss; recurrent sequences replayed as in PPO."""
+
+    iterations: int = 300
+    """Rollouts to collect and train on (stop early with ``max_time_s``)."""
+    max_time_s: float = 0.0
+    """Wall-time budget of the stage [s]; 0 = no limit."""
+    num_steps: int = 36
+    """Policy steps per rollout (sequence length of the replay)."""
+    teacher: str = "field"
+    """``"field"`` (geodesic field of the true map) or ``"explorer"`` (plans on what the
+    camera has seen)."""
+    beta_start: float = 1.0
+    """Probability that the teacher's action is executed instead of the student's, at the
+    start (per env and step)."""
+    beta_end: float = 0.0
+    """... decayed linearly to this ..."""
+    beta_iterations: int = 100
+    """... over this many iterations."""
+    student_noise: float = 0.1
+    """Std of Gaussian noise added to the student's executed action [m/s, rad/s]."""
+    buffer_rollouts: int = 4
+    """Rollouts kept (the aggregated data set, a FIFO); each update passes over all of them."""
+    num_epochs: int = 1
+    """Passes over the buffer per iteration."""
+    num_mini_batches: int = 4
+    """Mini-batches per rollout in the buffer (each holds whole sequences)."""
+    learning_rate: float = 5e-4
+    """Adam learning rate."""
+    max_grad_norm: float = 1.0
+    """Gradient-norm clip."""
+    estimation_coef: float = 5.0
+    """Weight of the anchor loss next to the imitation loss."""
+    action_weights: tuple[float, float, float] = (1.0, 2.0, 1.0)
+    """Weights of the squared imitation error per action axis (vx, vy, wz)."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_steps", "buffer_rollouts", "num_epochs", "num_mini_batches"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"dagger.{name} must be >= 1; got {getattr(self, name)}")
+        if self.teacher not in ("field", "explorer"):
+            raise ConfigError(f"dagger.teacher must be 'field' or 'explorer'; got {self.teacher!r}")
+        if not (0.0 <= self.beta_end <= 1.0 and 0.0 <= self.beta_start <= 1.0):
+            raise ConfigError("dagger.beta_start and beta_end must be in [0, 1]")
+        if self.iterations < 0 or self.learning_rate <= 0 or len(self.action_weights) != 3:
+            raise ConfigError(
+                "dagger.iterations >= 0, learning_rate > 0 and 3 action_weights needed"
+            )
+
+
+STAGES = ("estimator", "dagger", "ppo")
+"""Training stages in the order a recipe runs them."""
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """One training run: env + network + PPO + runner + ablation variant + seed."""
 
@@ -145,7 +244,15 @@ class TrainConfig:
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     """PPO hyper-parameters (paper Table 3)."""
     runner: RunnerConfig = dataclasses.field(default_factory=RunnerConfig)
-    """Run length, devices, checkpoints and logging."""
+    """Run length, devices, checkpoints and logging (of the ``ppo`` stage; the others take
+    ``device``, ``save_interval``, ``progress`` and ``tensorboard`` from it)."""
+    stages: tuple[str, ...] = ("ppo",)
+    """The recipe: stages run in this order (each a subset of :data:`STAGES`, in order),
+    each starting from the weights the previous one ended with."""
+    estimator: EstimatorConfig = dataclasses.field(default_factory=EstimatorConfig)
+    """Stage ``estimator``."""
+    dagger: DaggerConfig = dataclasses.field(default_factory=DaggerConfig)
+    """Stage ``dagger``."""
     variant: str = "full"
     """Ablation variant, a name of ``guide.config.networks.VARIANTS``."""
     seed: int = 0
@@ -156,6 +263,12 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         select(VARIANTS, self.variant, "variant")
+        stages = tuple(self.stages)
+        order = [STAGES.index(s) if s in STAGES else -1 for s in stages]
+        if not stages or min(order) < 0 or order != sorted(set(order)):
+            raise ConfigError(
+                f"stages must be a non-empty, ordered subset of {STAGES}; got {stages}"
+            )
 
 
 _SMOKE_NET = dataclasses.replace(

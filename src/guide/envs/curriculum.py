@@ -98,15 +98,19 @@ class TerrainCurriculum:
 class GoalCurriculum:
     """The spawn-goal geodesic distance range ``[low, high]`` [m], widened with success.
 
-    Every ``goal_window`` ended episodes, if their success rate exceeds ``goal_success_rate``,
-    ``high`` grows by ``goal_distance_step`` up to ``goal_distance_max``.
+    Every ``window`` ended episodes, if their success rate exceeds ``goal_success_rate``,
+    ``high`` grows by ``goal_distance_step`` up to ``goal_distance_max``. The window scales
+    with the number of envs, ``max(goal_window, goal_window_per_env * num_envs)``: episodes
+    end about ``num_envs`` times as often with more envs, and a fixed count of 200 would let
+    2,048 envs widen the range every few steps, before the policy has caught up.
     """
 
-    def __init__(self, cfg: CurriculumConfig) -> None:
+    def __init__(self, cfg: CurriculumConfig, num_envs: int = 1) -> None:
         low, high = cfg.goal_distance_init
         if not 0.0 <= low < high:
             raise ValueError(f"goal_distance_init must satisfy 0 <= low < high, got {(low, high)}")
         self.cfg = cfg
+        self.window = max(int(cfg.goal_window), int(round(cfg.goal_window_per_env * num_envs)))
         self.low = float(low)
         self.high = float(high)
         self._count = 0
@@ -119,7 +123,7 @@ class GoalCurriculum:
             return
         self._count += int(succeeded.numel())
         self._successes += int(succeeded.sum())
-        if self._count >= self.cfg.goal_window:
+        if self._count >= self.window:
             self.last_rate = self._successes / self._count
             if self.last_rate > self.cfg.goal_success_rate:
                 self.high = min(self.high + self.cfg.goal_distance_step, self.cfg.goal_distance_max)

@@ -109,7 +109,7 @@ class NavEnv:
             "spawn_b": (3,),
         }
         self.terrain_curriculum = TerrainCurriculum(cfg.curriculum, n, dev, self._gen)
-        self.goal_curriculum = GoalCurriculum(cfg.curriculum)
+        self.goal_curriculum = GoalCurriculum(cfg.curriculum, n)
         self._episodes: list[EpisodeSpec] | None = None
         self._alloc_state()
         if episodes is not None:
@@ -183,7 +183,11 @@ class NavEnv:
                 f"{self.locomotion.dt} s per policy step; the env expects {cfg.prop_high_frames} "
                 f"x {cfg.locomotion.dt} s (EnvConfig.locomotion)"
             )
-        self.renderer = DepthRenderer(cfg.camera, self.world, dev, backend=cfg.depth_backend)
+        self.renderer = (
+            DepthRenderer(cfg.camera, self.world, dev, backend=cfg.depth_backend)
+            if cfg.render_depth
+            else None
+        )
         self.depth_noise = DepthNoise(
             cfg.depth_noise, n, seed=self.seed + 7, device=dev, far=cfg.camera.far
         )
@@ -514,6 +518,7 @@ class NavEnv:
             gravity_b=gravity_b,
             joint_acc=ls.joint_acc,
             torques=ls.torques,
+            maze=self.world.tile_is_maze[self.tile],
         )
         # bookkeeping after the context captured the previous bests (progress pays once)
         self.d_euc, self.d_cell = d_euc, d_cell
@@ -627,8 +632,13 @@ class NavEnv:
         cfg = self.cfg
         self._update_base_state(ls)
         self._place_at_spawn(reset_ids)
-        depth_m = self.renderer.render(self.base_pos_w, self.base_rot_w, self.tile)
-        depth = preprocess_depth(depth_m, cfg.camera, self.depth_noise)
+        if self.renderer is not None:
+            depth_m = self.renderer.render(self.base_pos_w, self.base_rot_w, self.tile)
+            depth = preprocess_depth(depth_m, cfg.camera, self.depth_noise)
+        else:
+            depth = torch.zeros(
+                (self.num_envs, *self.obs_shapes["depth"][1:]), device=self.device
+            )
         if ls is None:  # full reset: every history is the first frame repeated
             frame = self.locomotion.observe(self.episode_steps.float() * self.step_dt)
             prop_low = frame[:, None].repeat(1, cfg.prop_low_frames, 1)

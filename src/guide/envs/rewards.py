@@ -61,6 +61,9 @@ class RewardContext:
     """(N, 12) joint accelerations [rad/s^2]."""
     torques: torch.Tensor
     """(N, 12) joint torques [N m]."""
+    maze: torch.Tensor | None = None
+    """(N,) bool: the env is on a maze tile (the cell-progress term pays only there, as the
+    paper's "in maze environments"); None counts every env as a maze."""
 
 
 # --- sparse -----------------------------------------------------------------------------------
@@ -95,8 +98,10 @@ def euclidean_progress(ctx: RewardContext, cfg: RewardConfig) -> torch.Tensor:
 
 
 def cell_progress(ctx: RewardContext, cfg: RewardConfig) -> torch.Tensor:
-    """Progress on the maze-cell distance (geodesic distance on clutter) -> (N,)."""
-    return progress(ctx.d_cell, ctx.d_cell_best, ctx.d_cell0)
+    """Progress on the maze-cell distance -> (N,); 0 off mazes (the paper's maze term; on
+    clutter the Euclidean term alone pays for progress)."""
+    p = progress(ctx.d_cell, ctx.d_cell_best, ctx.d_cell0)
+    return p if ctx.maze is None else p * ctx.maze.float()
 
 
 def near_goal_damping(ctx: RewardContext, cfg: RewardConfig) -> torch.Tensor:

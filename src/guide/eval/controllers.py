@@ -16,6 +16,10 @@ Baselines:
   inputs only: dead reckoning of the goal from the executed command history (``a_prev``) and the
   gyro yaw rate in the 200 Hz frames, plus depth-reactive obstacle avoidance with Bug-style wall
   following.
+* :class:`ExplorerController` — mapping and planning: an occupancy map from the depth frames
+  and the true pose, a cost-to-go with unknown space free, replanned as the map fills in.
+
+:class:`DrivenEstimator` runs a policy's estimator along a baseline's trajectories.
 """
 
 from __future__ import annotations
@@ -83,6 +87,44 @@ class OracleController:
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor]):
         return self.follower(), None
+
+
+class ExplorerController:
+    """Mapping and planning from the policy's depth frames with the true pose:
+    :class:`guide.envs.explorer.ExplorerPlanner` (occupancy from depth, cost-to-go with unknown
+    space free, replanned as the map fills in). Keyword arguments go to the planner."""
+
+    def __init__(self, env, **kwargs) -> None:
+        from guide.envs.explorer import ExplorerPlanner
+
+        self.planner = ExplorerPlanner(env, **kwargs)
+
+    def reset(self, done: torch.Tensor) -> None:
+        self.planner.reset(done)
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor]):
+        return self.planner(obs), None
+
+
+class DrivenEstimator:
+    """The estimator of a policy probed along another controller's trajectories: ``driver``
+    acts, ``policy`` (a :class:`PolicyController`) only estimates the anchors (its recurrent
+    state follows the driven episode). ``guide eval --drive oracle`` measures the anchors'
+    MTE this way, independent of how well the policy itself navigates."""
+
+    def __init__(self, policy: PolicyController, driver) -> None:
+        self.policy, self.driver = policy, driver
+
+    def reset(self, done: torch.Tensor) -> None:
+        self.policy.reset(done)
+        self.driver.reset(done)
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor]):
+        _, anchors = self.policy.act(obs)
+        action, _ = self.driver.act(obs)
+        return action, anchors
 
 
 class ClassicalController:

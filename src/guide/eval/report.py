@@ -11,14 +11,25 @@ from typing import Any
 import torch
 
 from guide.config.eval import SETTINGS, EvalConfig
-from guide.eval.controllers import ClassicalController, OracleController, PolicyController
+from guide.eval.controllers import (
+    ClassicalController,
+    DrivenEstimator,
+    ExplorerController,
+    OracleController,
+    PolicyController,
+)
 from guide.eval.plots import save_episode_animation, save_trajectory_grid
 from guide.eval.runner import evaluate_setting
 from guide.eval.tables import anchor_table, main_table, sr_ci_table
 
 log = logging.getLogger(__name__)
 
-BASELINES = ("oracle", "classical")
+BASELINES = ("oracle", "classical", "explorer")
+BASELINE_ROWS = {
+    "oracle": "Oracle (shortest path)",
+    "classical": "Classical (dead reckoning + wall following)",
+    "explorer": "Explorer (depth mapping + planning, true pose)",
+}
 
 #: Keys of each setting's entry in the JSON (DESIGN.md) - absent metrics are null.
 JSON_KEYS = ("sr", "at_s", "cr", "mte_target_m", "mte_spawn_m", "mte_velocity_mps", "fd_m",
@@ -39,43 +50,50 @@ def resolve_settings(setting: str | Sequence[str]) -> list[str]:
     return names
 
 
+def baseline_factory(name: str) -> Callable[[Any], Any]:
+    """``factory(env) -> controller`` of the baseline ``name`` (:data:`BASELINES`)."""
+    if name == "oracle":
+        return lambda env: OracleController(env)
+    if name == "classical":
+        return lambda env: ClassicalController(env.cfg.camera, env.num_envs, env.device)
+    if name == "explorer":
+        return lambda env: ExplorerController(env)
+    raise ValueError(f"unknown baseline {name!r}; valid baselines: {', '.join(BASELINES)}")
+
+
 def controller_factory(
     checkpoint: str | None,
     baseline: str | None,
     device: str | torch.device,
     deterministic: bool = True,
     seed: int = 0,
+    drive: str | None = None,
 ) -> tuple[Callable[[Any], Any], Any, str]:
     """``(factory, env_cfg, row_name)`` for a checkpoint or a baseline.
 
     Baselines run in the default env config; a checkpoint in the env config it was trained in.
+    ``drive`` (a baseline name, with a checkpoint): the baseline acts and the checkpoint only
+    estimates its anchors (:class:`DrivenEstimator`), which measures the estimator's MTE along
+    the baseline's trajectories.
     """
     if (checkpoint is None) == (baseline is None):
         raise ValueError("give exactly one of --checkpoint or --baseline")
     if baseline is not None:
         from guide.config.env import get_env_config
 
-        if baseline not in BASELINES:
-            raise ValueError(
-                f"unknown baseline {baseline!r}; valid baselines: {', '.join(BASELINES)}"
-            )
-        env_cfg = get_env_config("default")
-        if baseline == "oracle":
-            return (lambda env: OracleController(env)), env_cfg, "Oracle (shortest path)"
-        return (
-            lambda env: ClassicalController(env.cfg.camera, env.num_envs, env.device),
-            env_cfg,
-            "Classical (dead reckoning + wall following)",
-        )
+        return baseline_factory(baseline), get_env_config("default"), BASELINE_ROWS[baseline]
     from guide.rl.checkpoint import load_policy
 
+    driver = baseline_factory(drive) if drive is not None else None
     model, train_cfg = load_policy(checkpoint, device)
 
     def factory(env):
         gen = None if deterministic else torch.Generator(device=env.device).manual_seed(seed)
-        return PolicyController(model, env.num_envs, env.device, deterministic, gen)
+        policy = PolicyController(model, env.num_envs, env.device, deterministic, gen)
+        return policy if driver is None else DrivenEstimator(policy, driver(env))
 
-    return factory, train_cfg.env, f"GUIDE ({train_cfg.variant})"
+    row = f"GUIDE ({train_cfg.variant})"
+    return factory, train_cfg.env, row if drive is None else f"{row} estimator, {drive} driving"
 
 
 def run_benchmark(

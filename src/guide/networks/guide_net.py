@@ -79,10 +79,25 @@ class EvalOutput:
     """(T, B) entropy of the action distribution."""
     anchors: dict[str, torch.Tensor]
     """Enabled anchors, (T, B, 3) each."""
-    values: torch.Tensor
-    """(T, B, G) value of each reward group (G = 1 in ``single-critic``)."""
+    values: torch.Tensor | None
+    """(T, B, G) value of each reward group (G = 1 in ``single-critic``); None when the
+    critics were skipped (``evaluate(..., values=False)``)."""
     state: dict[str, torch.Tensor]
     """Recurrent state after step T-1."""
+
+
+def _flattener(obs_seq: Mapping[str, torch.Tensor], t_len: int, b: int):
+    """``flat(key)``: ``obs_seq[key]`` (T, B, ...) checked and reshaped to (T*B, ...)."""
+
+    def flat(key: str) -> torch.Tensor:
+        x = obs_seq[key]
+        if x.shape[:2] != (t_len, b):
+            raise ValueError(
+                f"obs_seq[{key!r}] must lead with (T, B) = {(t_len, b)}, got {tuple(x.shape)}"
+            )
+        return x.reshape(t_len * b, *x.shape[2:])
+
+    return flat
 
 
 def _shape(obs_shapes: Mapping[str, tuple], key: str, ndim: int) -> tuple[int, ...]:
@@ -309,7 +324,7 @@ class GuideActorCritic(nn.Module):
         self.actor = mlp(cfg.spatial_gru_dim + n_anchor_in + pdim, cfg.actor_hidden, ACTION_DIM)
         self.log_std = nn.Parameter(torch.full((ACTION_DIM,), float(cfg.init_log_std)))
         self.critic = MultiCritic(cfg, len(self.value_names), cdim, map_shape)
-        self.scaling = InputScaling(pdim, cdim, cfg.input_scaling)
+        self.scaling = InputScaling(pdim, cdim, cfg.input_scaling, cfg.time_saturation_s)
         # small last actor layer: initial actions near zero
         with torch.no_grad():
             self.actor[-1].weight.mul_(0.01)
@@ -503,12 +518,16 @@ class GuideActorCritic(nn.Module):
         done_prev: torch.Tensor,
         actions: torch.Tensor,
         reencode_depth: bool = False,
+        values: bool = True,
     ) -> EvalOutput:
         """Replay whole (T, B) sequences (PPO update), batched over time except the two GRU scans.
 
         Args:
             obs_seq: every ``act`` key and ``critic_vec``, ``critic_maps`` with (T, B, ...)
-                leading dims (``goal_b``, ``spawn_b`` too for ``gt-train``).
+                leading dims (``goal_b``, ``spawn_b`` too for ``gt-train``). Instead of
+                ``depth`` (T, B, 8, H, W) it may hold the compact ``depth_seq``
+                (8 - 1 + T, B, H, W): step 0's window, then the newest frame of each later step
+                (all the replay reads; what imitation buffers store).
             state0: recurrent state before step 0 (as it was given to ``act`` at step 0, or before
                 its reset); envs with ``fresh`` set are treated as restarting at step 0.
             done_prev: (T, B) bool; ``done_prev[t]`` True means the episode ended after step t-1
@@ -518,12 +537,15 @@ class GuideActorCritic(nn.Module):
             reencode_depth: reference path: encode all 8 frames of every step's depth window
                 instead of ``depth[0]`` plus each step's newest frame (the results agree when the
                 depth histories follow the env contract).
+            values: False skips the critics (``values`` is then None; imitation needs none).
 
         Returns:
             EvalOutput; ``anchors`` are predictions (never ground truth: ``gt-inference`` trains
             as ``full``).
         """
-        self._need(obs_seq, ACTOR_KEYS + CRITIC_KEYS)
+        compact = "depth_seq" in obs_seq and not reencode_depth
+        keys = tuple(k for k in ACTOR_KEYS if not (compact and k == "depth"))
+        self._need(obs_seq, keys + (CRITIC_KEYS if values else ()))
         if self.spec.gt_train:
             self._need(obs_seq, ("goal_b", "spawn_b"))
         t_len, b = done_prev.shape
@@ -535,40 +557,13 @@ class GuideActorCritic(nn.Module):
         reset[0] |= state0["fresh"] > 0.5
         state = self.reset_state(state0, reset[0])
         tb = t_len * b
-
-        def flat(key: str) -> torch.Tensor:
-            x = obs_seq[key]
-            if x.shape[:2] != (t_len, b):
-                raise ValueError(
-                    f"obs_seq[{key!r}] must lead with (T, B) = {(t_len, b)}, got {tuple(x.shape)}"
-                )
-            return x.reshape(tb, *x.shape[2:])
-
+        flat = _flattener(obs_seq, t_len, b)
         prop_low = flat("prop_low")
-        sc = self.scaling
-        tok = self.prop(
-            sc.frames(prop_low), sc.frames(self._high(flat("prop_high"))), sc.pose(flat("goal0"))
-        )
-        z_p, h_p = gru_scan_with_resets(
-            self.prop_gru, tok.view(t_len, b, -1), state["h_prop"], reset
-        )
+        z_p, h_p, anchors = self._prop_sequence(obs_seq, state["h_prop"], reset)
         z_p_flat = z_p.reshape(tb, -1)
-        anchors = {k: head(z_p_flat).view(t_len, b, 3) for k, head in self.anchor_heads.items()}
-
-        depth = obs_seq["depth"]
-        nf = self.n_frames
-        if reencode_depth:
-            window = self.depth_cnn(depth.reshape(tb * nf, *depth.shape[3:])).view(tb, nf, -1)
-        else:
-            w0 = self.depth_cnn(depth[0].reshape(b * nf, *depth.shape[3:])).view(b, nf, -1)
-            parts = [w0]
-            if t_len > 1:
-                newest = self.depth_cnn(depth[1:, :, -1].reshape((t_len - 1) * b, *depth.shape[3:]))
-                parts.append(newest.view(t_len - 1, b, -1).transpose(0, 1))
-            seq = torch.cat(parts, 1)  # (B, nf - 1 + T, Dd)
-            idx = depth_window_index(reset, nf)  # (T, B, nf)
-            env = torch.arange(b, device=idx.device).view(1, b, 1)
-            window = seq[env, idx].reshape(tb, nf, -1)
+        window = self._depth_windows(obs_seq, reset, compact, reencode_depth).reshape(
+            tb, self.n_frames, -1
+        )
         c = self.cross(z_p_flat, self._depth_tokens(window))
         z_s, h_s = gru_scan_with_resets(
             self.spatial_gru, c.view(t_len, b, -1), state["h_spatial"], reset
@@ -583,15 +578,95 @@ class GuideActorCritic(nn.Module):
         mean = self.actor(x).view(t_len, b, ACTION_DIM)
         log_prob = self._log_prob(actions, mean)
         entropy = self.entropy_value().expand(t_len, b)
-        values = self.critic(self.scaling.critic(flat("critic_vec")), flat("critic_maps"))
-        values = values.view(t_len, b, -1)
+        vals = None
+        if values:
+            vals = self.critic(self.scaling.critic(flat("critic_vec")), flat("critic_maps"))
+            vals = vals.view(t_len, b, -1)
         final = {
             "h_prop": h_p,
             "h_spatial": h_s,
-            "depth_feat": window.view(t_len, b, nf, -1)[-1],
+            "depth_feat": window.view(t_len, b, self.n_frames, -1)[-1],
             "fresh": torch.zeros_like(state["fresh"]),
         }
-        return EvalOutput(mean, self.log_std, log_prob, entropy, anchors, values, final)
+        return EvalOutput(mean, self.log_std, log_prob, entropy, anchors, vals, final)
+
+    def _prop_sequence(
+        self, obs_seq: Mapping[str, torch.Tensor], h0: torch.Tensor, reset: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+        """Proprio branch over (T, B): ``(z_p (T, B, Hp), h_last (B, Hp), anchors {k: (T, B, 3)})``;
+        ``h0`` already reset where ``reset[0]``."""
+        t_len, b = reset.shape
+        flat = _flattener(obs_seq, t_len, b)
+        sc = self.scaling
+        tok = self.prop(
+            sc.frames(flat("prop_low")),
+            sc.frames(self._high(flat("prop_high"))),
+            sc.pose(flat("goal0")),
+        )
+        z_p, h_p = gru_scan_with_resets(self.prop_gru, tok.view(t_len, b, -1), h0, reset)
+        z_flat = z_p.reshape(t_len * b, -1)
+        anchors = {k: head(z_flat).view(t_len, b, 3) for k, head in self.anchor_heads.items()}
+        return z_p, h_p, anchors
+
+    def _depth_windows(
+        self,
+        obs_seq: Mapping[str, torch.Tensor],
+        reset: torch.Tensor,
+        compact: bool,
+        reencode: bool,
+    ) -> torch.Tensor:
+        """Encoded depth windows ``(T, B, 8, Dd)`` of a replayed sequence, each frame encoded
+        once (or every window frame again with ``reencode``)."""
+        t_len, b = reset.shape
+        nf = self.n_frames
+        if reencode:
+            depth = obs_seq["depth"]
+            hw = depth.shape[3:]
+            return self.depth_cnn(depth.reshape(t_len * b * nf, *hw)).view(t_len, b, nf, -1)
+        if compact:
+            frames = obs_seq["depth_seq"]  # (nf - 1 + T, B, H, W)
+            if frames.shape[:2] != (nf - 1 + t_len, b):
+                raise ValueError(
+                    f"obs_seq['depth_seq'] must lead with (8 - 1 + T, B) = {(nf - 1 + t_len, b)}, "
+                    f"got {tuple(frames.shape)}"
+                )
+            seq = self.depth_cnn(frames.reshape(-1, *frames.shape[2:])).view(nf - 1 + t_len, b, -1)
+            seq = seq.transpose(0, 1)
+        else:
+            depth = obs_seq["depth"]
+            hw = depth.shape[3:]
+            w0 = self.depth_cnn(depth[0].reshape(b * nf, *hw)).view(b, nf, -1)
+            parts = [w0]
+            if t_len > 1:
+                newest = self.depth_cnn(depth[1:, :, -1].reshape((t_len - 1) * b, *hw))
+                parts.append(newest.view(t_len - 1, b, -1).transpose(0, 1))
+            seq = torch.cat(parts, 1)  # (B, nf - 1 + T, Dd)
+        idx = depth_window_index(reset, nf)  # (T, B, nf)
+        env = torch.arange(b, device=idx.device).view(1, b, 1)
+        return seq[env, idx]
+
+    def estimate_sequence(
+        self,
+        obs_seq: Mapping[str, torch.Tensor],
+        h0: torch.Tensor,
+        done_prev: torch.Tensor,
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """The spatial-anchor estimator alone over (T, B): proprio encoder, its GRU and the
+        heads (no depth, no actor, no critic); what estimator pretraining trains.
+
+        Args:
+            obs_seq: ``prop_low``, ``prop_high``, ``goal0`` with (T, B, ...) leading dims.
+            h0: (B, Hp) proprio GRU state before step 0 (``state["h_prop"]``).
+            done_prev: (T, B) bool, as in :meth:`evaluate` (``done_prev[0]`` resets h0).
+
+        Returns:
+            ``(anchors {k: (T, B, 3)}, h_last (B, Hp))``.
+        """
+        self._need(obs_seq, ("prop_low", "prop_high", "goal0"))
+        reset = done_prev.to(torch.bool)
+        h0 = torch.where(reset[0, :, None], torch.zeros_like(h0), h0)
+        _, h_last, anchors = self._prop_sequence(obs_seq, h0, reset)
+        return anchors, h_last
 
     def estimation_terms(
         self, anchors: Mapping[str, torch.Tensor], obs: Mapping[str, torch.Tensor]
@@ -599,8 +674,8 @@ class GuideActorCritic(nn.Module):
         """Per-head estimation losses (scalars) of the enabled heads.
 
         ``vel``: squared L2 error summed over the 3 components, mean over samples;
-        ``goal`` / ``spawn``: Huber (threshold ``cfg.huber_delta``) summed over components,
-        mean over samples. ``anchors`` (..., 3) each, targets ``vel_b`` / ``goal_b`` / ``spawn_b``
+        ``goal`` / ``spawn``: Huber (threshold ``cfg.huber_delta``) of the error summed over
+        components (x, y and the yaw error wrapped to [-pi, pi]), mean over samples. ``anchors`` (..., 3) each, targets ``vel_b`` / ``goal_b`` / ``spawn_b``
         of the same shape in ``obs``.
         """
         terms = {}
@@ -613,12 +688,16 @@ class GuideActorCritic(nn.Module):
                 )
             if k == "vel":
                 terms[k] = (pred - target).square().sum(-1).mean()
-            else:
+            else:  # yaw: the wrapped difference (a raw one jumps by 2 pi at +-pi)
+                err = pred - target
+                yaw = torch.atan2(torch.sin(err[..., 2:]), torch.cos(err[..., 2:]))
+                err = torch.cat([err[..., :2], yaw], -1)
                 terms[k] = (
-                    F.huber_loss(pred, target, reduction="none", delta=self.cfg.huber_delta)
+                    F.huber_loss(err, torch.zeros_like(err), reduction="none",
+                                 delta=self.cfg.huber_delta)
                     .sum(-1)
                     .mean()
-                )
+                )  # fmt: skip
         return terms
 
     def estimation_loss(

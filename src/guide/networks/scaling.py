@@ -66,10 +66,15 @@ class InputScaling(nn.Module):
         critic_dim: critic vector width (66 = DESIGN.md's layout; anything else scales only
             its leading proprio frame when it has one).
         enabled: False makes every map the identity (``NetworkConfig.input_scaling``).
+        time_max_s: clamp of the episode-time input of the actor's frames [s]; 0 = none
+            (``NetworkConfig.time_saturation_s``).
     """
 
-    def __init__(self, frame_dim: int, critic_dim: int, enabled: bool = True) -> None:
+    def __init__(
+        self, frame_dim: int, critic_dim: int, enabled: bool = True, time_max_s: float = 0.0
+    ) -> None:
         super().__init__()
+        self.time_max_s = float(time_max_s)
         f_off, f_scale = torch.zeros(frame_dim), torch.ones(frame_dim)
         c_off, c_scale = torch.zeros(critic_dim), torch.ones(critic_dim)
         pose = torch.ones(3)
@@ -91,7 +96,10 @@ class InputScaling(nn.Module):
         self.register_buffer("pose_scale", pose, persistent=False)
 
     def frames(self, x: torch.Tensor) -> torch.Tensor:
-        """(..., 46) proprio frames -> scaled."""
+        """(..., 46) proprio frames -> scaled (episode time first clamped to ``time_max_s``
+        when that is > 0, so an evaluation longer than training shows no unseen times)."""
+        if self.time_max_s > 0:
+            x = torch.cat([x[..., :1].clamp(max=self.time_max_s), x[..., 1:]], -1)
         return (x - self.frame_offset) * self.frame_scale
 
     def pose(self, x: torch.Tensor) -> torch.Tensor:

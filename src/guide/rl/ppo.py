@@ -124,6 +124,17 @@ class PPO:
         self._critic_ids: set[int] | None = None
         if cfg.separate_critic_grad_clip and isinstance(critic, nn.Module):
             self._critic_ids = {id(p) for p in critic.parameters()}
+        self.actor_frozen = False
+        """True: updates fit the critics only (``critic_warmup_iterations``); set by the runner."""
+
+    def reset_optimizer(self) -> None:
+        """A fresh Adam state at the configured learning rate (after a warm start)."""
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.cfg.learning_rate)
+        self._set_lr(self.cfg.learning_rate)
+
+    def set_learning_rate(self, lr: float) -> None:
+        """Set the learning rate of every parameter group (the adaptive schedule moves it)."""
+        self._set_lr(float(lr))
 
     # -- helpers --------------------------------------------------------------------------------
 
@@ -184,7 +195,8 @@ class PPO:
                 kl = float(self.dist.all_reduce_mean(kl_local))
             if i == 0:  # before any step: the update must replay the acting policy (~0)
                 sums["policy/replay_kl"] = kl
-            self._adapt_lr(kl)
+            if not self.actor_frozen:
+                self._adapt_lr(kl)
 
             adv = mb.advantages
             ratio = torch.exp(new_lp - mb.old_log_probs)
@@ -211,6 +223,8 @@ class PPO:
                 - c.entropy_coef * entropy
                 + c.estimation_coef * est_loss
             )
+            if self.actor_frozen:  # critic warm-up: only the value loss moves anything
+                loss = c.value_coef * value_loss
 
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()

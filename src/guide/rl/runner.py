@@ -152,6 +152,9 @@ class Runner:
             ppo.num_steps, self.num_envs, len(self.value_groups), self.device
         )
         self.iteration = 0
+        self.critic_warmup_until = ppo.critic_warmup_iterations
+        """Iterations below this train only the critics (``PPOConfig.critic_warmup_iterations``
+        counted from the start of the run, or from a warm start: see ``guide.workflows``)."""
         self.obs: dict[str, Tensor] = env.reset()
         self.state: dict[str, Tensor] = model.initial_state(self.num_envs, self.device)
         self.last_done = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
@@ -279,7 +282,9 @@ class Runner:
         t0 = time.perf_counter()
         stats = self.collect()
         t1 = time.perf_counter()
+        self.ppo.actor_frozen = self.iteration < self.critic_warmup_until
         stats.update(self.ppo.update(self.storage, self.generator))
+        stats["policy/actor_frozen"] = float(self.ppo.actor_frozen)
         self.state = _state_out(self.model.detach_state(self.state), self.state)
         t2 = time.perf_counter()
         self.iteration += 1
@@ -325,6 +330,7 @@ class Runner:
         return {
             "format_version": FORMAT_VERSION,
             "iteration": self.iteration,
+            "critic_warmup_until": self.critic_warmup_until,
             "model": _to_cpu(self.model.state_dict()),
             "optimizer": _to_cpu(self.ppo.optimizer.state_dict()),
             "learning_rate": self.ppo.learning_rate,
@@ -382,10 +388,11 @@ class Runner:
                 raise CheckpointError(f"optimizer state does not fit this model: {err}") from err
         else:  # a shipped checkpoint (guide.rl.checkpoint.ship_checkpoint): weights only
             log.info("checkpoint has no optimizer state: Adam starts fresh")
-        self.ppo._set_lr(float(ckpt.get("learning_rate", self.cfg.learning_rate)))
+        self.ppo.set_learning_rate(float(ckpt.get("learning_rate", self.cfg.learning_rate)))
         if self.ppo.value_norm is not None and ckpt.get("value_norm") is not None:
             self.ppo.value_norm.load_state_dict(_to_device(ckpt["value_norm"], self.device))
         self.iteration = int(ckpt["iteration"])
+        self.critic_warmup_until = int(ckpt.get("critic_warmup_until", 0))
         ranks = ckpt.get("ranks") or []
         same_layout = (
             int(meta.get("world_size", 1)) == self.dist.world_size

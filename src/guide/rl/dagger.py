@@ -1,0 +1,225 @@
+"""Stage ``dagger``: imitation of a privileged teacher at the states the student reaches.
+
+Each iteration rolls out ``num_steps`` steps of every env. At every step the student (the
+GUIDE actor, deterministic, plus a little Gaussian noise) and the teacher both act; the env
+executes the teacher's action with probability ``beta`` (decayed linearly to ``beta_end``)
+and the student's otherwise, and the teacher's action is stored as the label either way
+(DAgger: the teacher labels the student's state distribution). The update replays whole
+recurrent sequences as PPO does, from the stored initial recurrent state, with the depth kept
+compact (one encoded frame per step), and minimises the weighted squared error of the
+student's mean action to the label plus ``estimation_coef`` times the anchor loss. The last
+``buffer_rollouts`` rollouts form the aggregated data set. The critics are not touched.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from torch import nn
+
+from guide.config.rl import DaggerConfig
+from guide.rl.estimator import anchor_errors
+from guide.rl.stage import StageTrainer
+
+__all__ = ["DAGGER_KEYS", "DaggerTrainer", "actor_parameters", "make_teacher"]
+
+DAGGER_KEYS = ("prop_low", "prop_high", "goal0", "vel_b", "goal_b", "spawn_b")
+"""Observation keys stored per step (depth is stored apart, compact)."""
+
+
+def actor_parameters(model: nn.Module) -> list[nn.Parameter]:
+    """Every parameter outside the critic (encoders, anchor heads, GRUs, actor, log_std)."""
+    critic = {id(p) for p in model.critic.parameters()}
+    return [p for p in model.parameters() if id(p) not in critic]
+
+
+def make_teacher(name: str, env: Any):
+    """The teacher ``name`` (``"field"`` or ``"explorer"``) for ``env``: a callable giving
+    ``(N, 3)`` raw twists, with ``reset(done)`` where it keeps per-episode state."""
+    if name == "field":
+        from guide.envs.teachers import FieldTeacher
+
+        return FieldTeacher(env)
+    if name == "explorer":
+        from guide.envs.explorer import ExplorerPlanner
+
+        return ExplorerPlanner(env)
+    raise ValueError(f"unknown teacher {name!r}; valid teachers: field, explorer")
+
+
+class DaggerTrainer(StageTrainer):
+    """DAgger with recurrent sequence replay (see the module docstring).
+
+    Args:
+        env: a ``NavEnv`` with depth (the student's inputs).
+        model: the ``GuideActorCritic`` student.
+        cfg: the stage config.
+        seed: stage seed (mixing, noise and mini-batch generators).
+        **kwargs: :class:`guide.rl.stage.StageTrainer` options.
+    """
+
+    name = "dagger"
+
+    def __init__(self, env: Any, model: nn.Module, cfg: DaggerConfig, seed: int, **kwargs):
+        super().__init__(env, model, seed=seed, iterations=cfg.iterations,
+                         max_time_s=cfg.max_time_s, **kwargs)  # fmt: skip
+        self.cfg = cfg
+        self.params = actor_parameters(model)
+        self.optimizer = torch.optim.Adam(self.params, lr=cfg.learning_rate)
+        self.batch_gen = torch.Generator().manual_seed(self.seed * 1000 + 51)
+        self.mix_gen = torch.Generator(device=self.device).manual_seed(self.seed * 1000 + 53)
+        self.generators = {"minibatch": self.batch_gen, "mix": self.mix_gen}
+        self.teacher = make_teacher(cfg.teacher, env)
+        self.weights = torch.tensor(cfg.action_weights, device=self.device)
+        self.buffer: collections.deque = collections.deque(maxlen=cfg.buffer_rollouts)
+        self.obs = env.reset()
+        self.state = model.initial_state(env.num_envs, self.device)
+        self.last_done = torch.ones(env.num_envs, dtype=torch.bool, device=self.device)
+
+    @property
+    def beta(self) -> float:
+        """Teacher-execution probability of the current iteration."""
+        c = self.cfg
+        frac = min(1.0, self.iteration / max(1, c.beta_iterations))
+        return c.beta_start + (c.beta_end - c.beta_start) * frac
+
+    def carried_state(self) -> dict[str, Any]:
+        teacher = self.teacher.state_dict() if hasattr(self.teacher, "state_dict") else {}
+        return {
+            "obs": self.obs,
+            "state": self.state,
+            "last_done": self.last_done,
+            "teacher": teacher,
+            "buffer": list(self.buffer),
+        }
+
+    def load_carried_state(self, state: Mapping[str, Any]) -> None:
+        self.obs, self.state, self.last_done = state["obs"], state["state"], state["last_done"]
+        if state.get("teacher") and hasattr(self.teacher, "load_state_dict"):
+            self.teacher.load_state_dict(state["teacher"])
+        self.buffer.clear()
+        self.buffer.extend(state.get("buffer", []))
+
+    # -- collection ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def collect(self) -> dict[str, float]:
+        """One rollout into the buffer; returns rollout statistics."""
+        self.model.eval()
+        c, env, dev = self.cfg, self.env, self.device
+        t_len, n = c.num_steps, env.num_envs
+        self.state = self.model.refresh_depth_cache(self.state, self.obs["depth"])
+        depth = self.obs["depth"]
+        nf = depth.shape[1]
+        roll = {
+            "obs": {k: torch.empty((t_len, *self.obs[k].shape), device=dev) for k in DAGGER_KEYS},
+            "depth_seq": torch.empty((nf - 1 + t_len, n, *depth.shape[2:]), device=dev),
+            "labels": torch.empty((t_len, n, 3), device=dev),
+            "done_prev": torch.empty((t_len, n), dtype=torch.bool, device=dev),
+            "state0": {k: v.clone() for k, v in self.state.items()},
+        }
+        roll["depth_seq"][:nf] = depth.transpose(0, 1)
+        beta = self.beta
+        stats: dict[str, float] = {}
+        episodes: dict[str, list[torch.Tensor]] = {}
+        for t in range(t_len):
+            obs = self.obs
+            for k in DAGGER_KEYS:
+                roll["obs"][k][t].copy_(obs[k])
+            if t > 0:
+                roll["depth_seq"][nf - 1 + t].copy_(obs["depth"][:, -1])
+            roll["done_prev"][t] = self.last_done
+            out = self.model.act(obs, self.state, deterministic=True)
+            label = self.teacher()
+            roll["labels"][t] = label
+            noise = torch.randn(label.shape, generator=self.mix_gen, device=dev)
+            student = out.mean + c.student_noise * noise
+            use_teacher = torch.rand(n, generator=self.mix_gen, device=dev) < beta
+            action = torch.where(use_teacher[:, None], label, student)
+            for k, v in anchor_errors(out.anchors, obs).items():
+                stats[k] = stats.get(k, 0.0) + v / t_len
+            err = ((out.mean - label).square() * self.weights).sum(-1).mean()
+            stats["imitation/rollout_error"] = stats.get("imitation/rollout_error", 0.0) + float(
+                err
+            ) / t_len
+            self.obs, _, term, trunc, extras = env.step(action)
+            done = term | trunc
+            for k, v in extras.get("episode", {}).items():
+                if v.numel():
+                    episodes.setdefault(k, []).append(v.float())
+            self.state = self.model.reset_state(out.state, done)
+            if hasattr(self.teacher, "reset"):
+                self.teacher.reset(done)
+            self.last_done = done
+        self.buffer.append(roll)
+        for k in ("success", "collided", "final_distance", "level"):
+            if k in episodes:
+                stats[f"episode/{k}"] = float(torch.cat(episodes[k]).mean())
+        stats["episode/count"] = float(sum(len(v) for v in episodes.get("success", [])))
+        stats["dagger/beta"] = beta
+        return stats
+
+    # -- update ----------------------------------------------------------------------------------
+    def _loss(self, roll: Mapping[str, Any], ids: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        obs = {k: v.index_select(1, ids) for k, v in roll["obs"].items()}
+        obs["depth_seq"] = roll["depth_seq"].index_select(1, ids)
+        labels = roll["labels"].index_select(1, ids)
+        state0 = {k: v.index_select(0, ids) for k, v in roll["state0"].items()}
+        ev = self.model.evaluate(
+            obs, state0, roll["done_prev"].index_select(1, ids), labels, values=False
+        )
+        imitation = ((ev.mean - labels).square() * self.weights).sum(-1).mean()
+        est = self.model.estimation_loss(ev.anchors, obs)
+        loss = imitation + self.cfg.estimation_coef * est
+        return loss, {"loss/imitation": imitation.detach(), "loss/estimation": est.detach()}
+
+    def update(self) -> dict[str, float]:
+        """``num_epochs`` passes over the buffer, ``num_mini_batches`` per rollout."""
+        self.model.train()
+        c = self.cfg
+        sums: dict[str, torch.Tensor] = {}
+        count = 0
+        for _ in range(c.num_epochs):
+            order = torch.randperm(len(self.buffer), generator=self.batch_gen).tolist()
+            for r in order:
+                roll = self.buffer[r]
+                perm = torch.randperm(self.env.num_envs, generator=self.batch_gen).to(self.device)
+                for ids in perm.tensor_split(c.num_mini_batches):
+                    loss, parts = self._loss(roll, ids)
+                    if not torch.isfinite(loss):
+                        raise FloatingPointError(
+                            f"non-finite DAgger loss at iteration {self.iteration}"
+                        )
+                    self.optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    nn.utils.clip_grad_norm_(self.params, c.max_grad_norm)
+                    self.optimizer.step()
+                    for k, v in parts.items():
+                        sums[k] = sums.get(k, 0.0) + v
+                    count += 1
+        return {k: float(v) / max(count, 1) for k, v in sums.items()}
+
+    def iterate(self) -> dict[str, float]:
+        t0 = time.perf_counter()
+        stats = self.collect()
+        t1 = time.perf_counter()
+        stats.update(self.update())
+        t2 = time.perf_counter()
+        samples = self.cfg.num_steps * self.env.num_envs
+        self.samples += samples
+        stats["perf/samples_per_s"] = samples / max(t2 - t0, 1e-9)
+        stats["perf/collect_s"] = t1 - t0
+        stats["perf/update_s"] = t2 - t1
+        stats["samples"] = float(self.samples)
+        return stats
+
+    def postfix(self, stats: Mapping[str, float]) -> dict[str, str]:
+        return {
+            "it": str(self.iteration),
+            "success": f"{stats.get('episode/success', float('nan')):.2f}",
+            "imit": f"{stats.get('loss/imitation', float('nan')):.3f}",
+            "beta": f"{stats['dagger/beta']:.2f}",
+        }

@@ -1,0 +1,1 @@
+"""Workflows: what drives the layers below (training recipes, ...)."""

@@ -1,0 +1,180 @@
+"""A training recipe: the stages of ``TrainConfig.stages`` run end to end in one run directory.
+
+``estimator`` -> ``dagger`` -> ``ppo`` (the ``cpu`` preset) or ``ppo`` alone (``paper``,
+``cpu-ppo``). Each stage starts from the weights the previous one ended with and writes its
+own checkpoint into the run directory (``estimator.pt``, ``dagger.pt``; the PPO stage
+``last.pt``), each with its own progress bar; all write TensorBoard scalars into the same
+directory (the supervised stages under ``estimator/`` and ``dagger/``). Resuming a run
+(:func:`run_recipe` with ``resume=True``) skips the stages whose checkpoint is complete and
+continues the interrupted one exactly where it stopped.
+
+The PPO stage after a warm start begins with the policy's standard deviation set to
+``ppo.warm_start_std`` and with ``ppo.critic_warmup_iterations`` iterations that train only
+the critics (actor frozen), so the first policy updates see fitted values instead of wrecking
+the imitation policy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from guide.config.base import to_dict
+from guide.config.rl import TrainConfig
+
+__all__ = ["RecipeResult", "run_recipe", "stage_checkpoint_names", "stage_env_config"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class RecipeResult:
+    """What :func:`run_recipe` did."""
+
+    checkpoint: Path | None
+    """The last checkpoint written (the final stage's)."""
+    history: dict[str, list[dict[str, float]]]
+    """Per stage, the statistics of the iterations run in this call."""
+    stopped: bool
+    """True when a signal stopped the run before its end."""
+    model: Any = None
+    """The trained actor-critic."""
+
+
+def stage_env_config(cfg: TrainConfig, stage: str):
+    """The env config a stage trains in: the estimator's has no depth and the stage's episode
+    length, with whole episodes (success does not end them); the others use ``cfg.env``."""
+    if stage != "estimator":
+        return cfg.env
+    return dataclasses.replace(
+        cfg.env,
+        render_depth=False,
+        episode_length_s=cfg.estimator.episode_length_s,
+        terminate_on_success=False,
+        success_truncate_s=0.0,
+        randomize_first_time_limit=True,
+    )
+
+
+def _stage_checkpoint(run_dir: Path, stage: str) -> Path:
+    return run_dir / ("last.pt" if stage == "ppo" else f"{stage}.pt")
+
+
+def stage_checkpoint_names(cfg: TrainConfig) -> tuple[str, ...]:
+    """File names of the stage checkpoints a run of ``cfg`` writes into its directory."""
+    return tuple(_stage_checkpoint(Path("."), s).name for s in cfg.stages)
+
+
+def _fresh_model(cfg: TrainConfig, env: Any, device: torch.device):
+    from guide.rl.factory import build_model
+
+    fork = [device] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=fork):
+        torch.manual_seed(cfg.seed)
+        return build_model(cfg, env.obs_shapes, env.reward_groups).to(device)
+
+
+def _supervised_stage(cfg: TrainConfig, stage: str, env: Any, model, run_dir: Path | None):
+    from guide.rl.dagger import DaggerTrainer
+    from guide.rl.estimator import EstimatorTrainer
+
+    common = {
+        "run_dir": run_dir,
+        "config_dict": to_dict(cfg),
+        "save_interval": cfg.runner.save_interval,
+        "progress": cfg.runner.progress,
+        "tensorboard": cfg.runner.tensorboard,
+        "value_groups": tuple(model.value_names),
+    }
+    if stage == "estimator":
+        return EstimatorTrainer(env, model, cfg.estimator, cfg.seed, **common)
+    return DaggerTrainer(env, model, cfg.dagger, cfg.seed, **common)
+
+
+def _warm_start_ppo(runner, cfg: TrainConfig, weights: dict[str, torch.Tensor]) -> None:
+    runner.model.load_state_dict(weights)
+    with torch.no_grad():
+        runner.model.log_std.fill_(math.log(cfg.ppo.warm_start_std))
+    runner.ppo.reset_optimizer()
+    runner.critic_warmup_until = runner.iteration + cfg.ppo.critic_warmup_iterations
+
+
+def run_recipe(
+    cfg: TrainConfig,
+    run_dir: str | Path | None,
+    device: str | torch.device | None = None,
+    resume: bool = False,
+    init_weights: dict[str, torch.Tensor] | None = None,
+) -> RecipeResult:
+    """Run ``cfg.stages`` in order (see the module docstring).
+
+    Args:
+        cfg: the resolved run config.
+        run_dir: the run directory (checkpoints, TensorBoard); None writes nothing (tests).
+        device: overrides ``cfg.runner.device``.
+        resume: continue from the stage checkpoints already in ``run_dir``.
+        init_weights: start the first stage from these weights (``accumulate`` continues a
+            shipped model) instead of a fresh initialisation.
+    """
+    from guide.rl.checkpoint import CheckpointError, check_config, load_checkpoint
+    from guide.rl.factory import build_env, make_runner
+
+    dev = torch.device(device if device is not None else cfg.runner.device)
+    run_dir = Path(run_dir) if run_dir is not None else None
+    weights = dict(init_weights) if init_weights is not None else None
+    history: dict[str, list[dict[str, float]]] = {}
+    last: Path | None = None
+    model = None
+    for stage in cfg.stages:
+        path = _stage_checkpoint(run_dir, stage) if run_dir is not None else None
+        ckpt = None
+        if resume and path is not None and path.is_file():
+            ckpt = load_checkpoint(path, dev)
+            check_config(ckpt["config"], to_dict(cfg), ignore=("runner", "preset"))
+        if stage == "ppo":
+            runner = make_runner(cfg, run_dir, device=dev)
+            if ckpt is not None:
+                runner.load(ckpt, strict_config=False)
+            elif weights is not None:
+                _warm_start_ppo(runner, cfg, weights)
+            try:
+                history[stage] = runner.learn()
+            finally:
+                runner.close()
+            model, last = runner.model, runner.last_checkpoint
+            if runner.stop_requested:
+                return RecipeResult(last, history, True, model)
+            continue
+        if ckpt is not None and ckpt.get("complete"):
+            log.info("stage %s: complete in %s, skipped", stage, path)
+            weights, last = ckpt["model"], path
+            continue
+        env = build_env_for(cfg, stage, dev, build_env)
+        model = _fresh_model(cfg, env, dev)
+        if weights is not None:
+            model.load_state_dict(weights)
+        trainer = _supervised_stage(cfg, stage, env, model, run_dir)
+        if ckpt is not None:
+            if ckpt.get("stage") != stage:
+                raise CheckpointError(f"{path} is not a {stage} checkpoint")
+            trainer.load(ckpt)
+        try:
+            history[stage] = trainer.learn()
+        finally:
+            trainer.close()
+        weights, last = model.state_dict(), trainer.last_checkpoint
+        if trainer.stop_requested:
+            return RecipeResult(last, history, True, model)
+    return RecipeResult(last, history, False, model)
+
+
+def build_env_for(cfg: TrainConfig, stage: str, device: torch.device, build_env) -> Any:
+    """The env of ``stage`` (see :func:`stage_env_config`); the estimator's has its own size."""
+    stage_cfg = dataclasses.replace(cfg, env=stage_env_config(cfg, stage))
+    n = cfg.estimator.num_envs if stage == "estimator" else cfg.runner.num_envs
+    return build_env(stage_cfg, n, cfg.seed, device)

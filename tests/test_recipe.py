@@ -1,0 +1,195 @@
+"""The staged CPU recipe: estimator pretraining, DAgger, the PPO warm start, resume, the recipe."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from guide.config.base import to_dict
+from guide.config.rl import DaggerConfig, EstimatorConfig, get_train_config
+from guide.envs import make_env
+from guide.rl.checkpoint import load_checkpoint
+from guide.rl.dagger import DaggerTrainer, actor_parameters
+from guide.rl.estimator import EstimatorTrainer, estimator_parameters
+from guide.rl.factory import build_model
+from guide.workflows.recipe import run_recipe, stage_env_config
+
+SMOKE = get_train_config("smoke")
+EST = EstimatorConfig(iterations=2, num_envs=4, num_steps=6, num_epochs=1, num_mini_batches=2)
+DAG = DaggerConfig(iterations=2, num_steps=6, num_mini_batches=2, buffer_rollouts=2,
+                   beta_iterations=2)  # fmt: skip
+
+
+def _cfg(**kw):
+    return dataclasses.replace(SMOKE, **{"estimator": EST, "dagger": DAG, **kw})
+
+
+def _model(cfg, env, seed=0):
+    torch.manual_seed(seed)
+    return build_model(cfg, env.obs_shapes, env.reward_groups)
+
+
+def _estimator(cfg, seed=0, run_dir=None):
+    env = make_env(stage_env_config(cfg, "estimator"), num_envs=cfg.estimator.num_envs, seed=seed)
+    model = _model(cfg, env)
+    kw = {"run_dir": run_dir, "config_dict": to_dict(cfg), "progress": False}
+    return EstimatorTrainer(env, model, cfg.estimator, seed, **kw)
+
+
+def _dagger(cfg, seed=0, run_dir=None):
+    env = make_env(cfg.env, num_envs=cfg.runner.num_envs, seed=seed)
+    model = _model(cfg, env)
+    kw = {"run_dir": run_dir, "config_dict": to_dict(cfg), "progress": False}
+    return DaggerTrainer(env, model, cfg.dagger, seed, **kw)
+
+
+def test_estimator_env_has_no_depth_and_whole_episodes():
+    ecfg = stage_env_config(_cfg(), "estimator")
+    assert not ecfg.render_depth and not ecfg.terminate_on_success
+    assert ecfg.episode_length_s == EST.episode_length_s == 60.0
+    env = make_env(ecfg, num_envs=2, seed=0)
+    obs = env.reset()
+    assert env.renderer is None and not obs["depth"].any()
+
+
+def test_estimator_loss_falls_on_a_fixed_batch():
+    tr = _estimator(_cfg(estimator=dataclasses.replace(EST, learning_rate=3e-3)))
+    obs_seq, done_prev, h0, _ = tr.collect()
+    losses = []
+    for _ in range(40):
+        anchors, _ = tr.model.estimate_sequence(obs_seq, h0, done_prev)
+        loss = torch.stack(list(tr.model.estimation_terms(anchors, obs_seq).values())).sum()
+        tr.optimizer.zero_grad()
+        loss.backward()
+        tr.optimizer.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.5 * losses[0]
+
+
+def test_estimator_updates_only_the_estimator():
+    tr = _estimator(_cfg())
+    est = {id(p) for p in estimator_parameters(tr.model)}
+    before = {n: p.detach().clone() for n, p in tr.model.named_parameters()}
+    tr.iterate()
+    for name, p in tr.model.named_parameters():
+        changed = not torch.equal(before[name], p)
+        assert changed == (id(p) in est), name
+
+
+@pytest.mark.parametrize("make", [_estimator, _dagger], ids=["estimator", "dagger"])
+def test_resume_inside_a_stage_is_exact(tmp_path, make):
+    cfg = _cfg()
+    straight = make(cfg)
+    straight.iterate()
+    straight.iteration = 1
+    straight.iterate()
+    first = make(cfg, run_dir=tmp_path)
+    first.iterate()
+    first.iteration = 1
+    first.save()
+    resumed = make(cfg)
+    resumed.load(load_checkpoint(tmp_path / f"{first.name}.pt"))
+    resumed.iterate()
+    for (name, a), b in zip(straight.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b), name
+
+
+class _RecordingTeacher:
+    """Wraps a teacher: remembers where the robot was and what it answered at each call."""
+
+    def __init__(self, teacher, env):
+        self.teacher, self.env = teacher, env
+        self.calls: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    def __call__(self):
+        out = self.teacher()
+        self.calls.append((self.env.base_pos_w.clone(), out.clone()))
+        return out
+
+
+def test_dagger_labels_come_from_the_teacher_at_the_students_states():
+    cfg = _cfg(dagger=dataclasses.replace(DAG, beta_start=0.0, beta_end=0.0, student_noise=0.0))
+    tr = _dagger(cfg)
+    tr.teacher = _RecordingTeacher(tr.teacher, tr.env)
+    positions = []
+    real_step = tr.env.step
+
+    def step(action):  # the executed action is the student's (beta = 0)
+        positions.append(tr.env.base_pos_w.clone())
+        out = tr.model.act(tr.obs, tr.state, deterministic=True)
+        torch.testing.assert_close(action, out.mean)
+        return real_step(action)
+
+    tr.env.step = step
+    tr.collect()
+    roll = tr.buffer[-1]
+    assert len(tr.teacher.calls) == DAG.num_steps
+    for t, (pos, label) in enumerate(tr.teacher.calls):
+        torch.testing.assert_close(roll["labels"][t], label)
+        torch.testing.assert_close(pos, positions[t])  # labelled where the student stood
+
+
+def test_dagger_does_not_touch_the_critic_and_fits_the_labels():
+    tr = _dagger(_cfg(dagger=dataclasses.replace(DAG, learning_rate=3e-3)))
+    critic = {n: p.detach().clone() for n, p in tr.model.critic.named_parameters()}
+    tr.collect()
+    first = tr.update()["loss/imitation"]
+    for _ in range(15):
+        last = tr.update()["loss/imitation"]
+    assert last < first
+    for n, p in tr.model.critic.named_parameters():
+        assert torch.equal(critic[n], p), n
+    assert len(actor_parameters(tr.model)) > 0
+
+
+def test_compact_depth_replay_equals_the_full_windows():
+    tr = _dagger(_cfg())
+    tr.collect()
+    roll = tr.buffer[-1]
+    nf = tr.obs["depth"].shape[1]
+    seq = roll["depth_seq"]
+    t_len = roll["labels"].shape[0]
+    # rebuild (T, B, 8, H, W) windows from the compact sequence by the env's own rule
+    from guide.networks.sequence import depth_window_index
+
+    idx = depth_window_index(roll["done_prev"], nf)
+    env_ids = torch.arange(seq.shape[1]).view(1, -1, 1)
+    full = seq.transpose(0, 1)[env_ids, idx]
+    obs = dict(roll["obs"])
+    obs_c = dict(obs, depth_seq=seq)
+    obs_f = dict(obs, depth=full)
+    args = (roll["state0"], roll["done_prev"], roll["labels"])
+    a = tr.model.evaluate(obs_c, *args, values=False)
+    b = tr.model.evaluate(obs_f, *args, values=False)
+    assert a.values is None and a.mean.shape == (t_len, seq.shape[1], 3)
+    torch.testing.assert_close(a.mean, b.mean, rtol=1e-5, atol=1e-6)
+
+
+def test_ppo_stage_starts_from_the_warm_start_weights_with_the_critic_warm_up(tmp_path):
+    cfg = _cfg(stages=("dagger", "ppo"),
+               ppo=dataclasses.replace(SMOKE.ppo, critic_warmup_iterations=1),
+               runner=dataclasses.replace(SMOKE.runner, iterations=1))  # fmt: skip
+    result = run_recipe(cfg, tmp_path)
+    dagger = load_checkpoint(tmp_path / "dagger.pt")
+    ppo = load_checkpoint(tmp_path / "last.pt")
+    assert dagger["complete"] and ppo["iteration"] == 1 and not result.stopped
+    # one critic-only iteration: everything but the critic (and log_std, reset to the
+    # warm-start std) is still the DAgger stage's result
+    for name, v in ppo["model"].items():
+        if name == "log_std":
+            torch.testing.assert_close(v.exp(), torch.full((3,), cfg.ppo.warm_start_std))
+        elif not name.startswith("critic."):
+            assert torch.equal(v, dagger["model"][name]), name
+    assert any(not torch.equal(v, dagger["model"][n]) for n, v in ppo["model"].items()
+               if n.startswith("critic."))  # fmt: skip
+
+
+def test_recipe_resume_skips_complete_stages(tmp_path):
+    cfg = _cfg(stages=("estimator", "dagger"))
+    run_recipe(cfg, tmp_path)
+    est = load_checkpoint(tmp_path / "estimator.pt")
+    assert est["complete"] and est["stage"] == "estimator"
+    again = run_recipe(cfg, tmp_path, resume=True)
+    assert again.history == {} and again.checkpoint == tmp_path / "dagger.pt"
