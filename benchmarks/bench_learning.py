@@ -1,28 +1,30 @@
-"""Does the ``cpu`` preset learn? Train for a bounded time; track cluttered-easy SR and anchor errors.
+"""Learning curves: SR and target MTE against training wall time and samples, for any preset.
 
-Not a test. Trains the ``cpu`` training preset for ``--minutes`` of training wall time and,
-before training and every ``--eval-every`` minutes, evaluates the current policy on the
-``cluttered-easy`` benchmark setting (fixed evaluation layouts and spawn/goal pairs, goal only at
-t = 0, deterministic actions; ``guide.eval``). Prints the curve and writes
-``<out>/learning_curve.json`` and ``<out>/learning_curve.png``; the run directory
-``<out>/run`` holds the TensorBoard logs and checkpoints (``--resume <out>/run/last.pt``
-continues a run). Example (2 CPU cores, about an hour)::
+Not a test. Trains a preset's recipe (``cpu``: estimator -> DAgger -> PPO; ``cpu-ppo``: plain
+PPO) stage by stage and, before training and every ``--eval-every`` minutes of training wall
+time, evaluates the current policy on fixed benchmark episodes (``--settings``, goal only at
+t = 0, deterministic actions, the paper's SR). Evaluation time is not training time. Writes
+``<out>/learning_curve.json`` (one row per evaluation) and ``<out>/learning_curve.png``; the
+run directory ``<out>/run`` holds TensorBoard logs and the stage checkpoints, and ``--resume``
+continues an interrupted benchmark (stages, budgets and the curve). Two or more curves on one
+figure: ``--compare a/learning_curve.json b/learning_curve.json --out fig.png``. Examples
+(2 CPU cores)::
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_learning.py --minutes 60 --out bench_learning
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_learning.py --preset cpu --out bl-cpu
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_learning.py --preset cpu-ppo \\
+        --stage-minutes ppo=120 --out bl-ppo
 
-Curve columns: training iteration, env samples, training wall minutes, cluttered-easy SR [%]
-(the paper's: arrival within 0.2 m) and pose SR [%] (the training criterion: also heading within
-0.5 rad, held 0.5 s), the mean final distance [m], MTE of the target / spawn / velocity anchors during the evaluation
-episodes [m, m, m/s], and the training-episode success rate and anchor errors (from the rollouts).
+Row columns: stage, training minutes and env samples so far (all stages), per setting the SR
+[%], CR [%] and the MTE of the target / spawn / velocity anchors [m, m, m/s].
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
-import dataclasses
 import json
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -31,74 +33,49 @@ import torch
 from guide.config.base import override
 from guide.config.eval import EvalConfig
 from guide.config.rl import get_train_config
-from guide.rl.checkpoint import load_checkpoint
-from guide.rl.factory import make_runner
 
 log = logging.getLogger("bench_learning")
 
+BUDGET_KEYS = {
+    "estimator": "estimator.max_time_s",
+    "dagger": "dagger.max_time_s",
+    "ppo": "runner.max_time_s",
+}
 
-def evaluate(runner, env_cfg, episodes: int, layouts: int, seed: int, pose: bool = False) -> dict:
-    """SR and anchor MTE of the runner's current policy on cluttered-easy (deterministic).
 
-    ``pose``: score with the training success criterion (heading within 0.5 rad, held 0.5 s)
-    instead of the paper's SR (arrival within 0.2 m).
-    """
+def evaluate(model, env_cfg, settings, episodes: int, layouts: int, seed: int) -> dict:
+    """Per setting: SR, CR and anchor MTE of ``model`` (deterministic, no deployment pass)."""
     from guide.eval.controllers import PolicyController
     from guide.eval.runner import evaluate_setting
 
-    model = runner.model
     model.eval()
     cfg = EvalConfig(
         layouts=layouts, episodes=episodes, num_envs=episodes, seed=seed, deployment_mode=False
     )
-    if pose:
-        cfg = dataclasses.replace(
-            cfg, success_heading=env_cfg.success_heading, success_hold_s=env_cfg.success_hold_s
-        )
+    device = next(model.parameters()).device
 
     def factory(env):
-        return PolicyController(model, env.num_envs, runner.device, deterministic=True)
+        return PolicyController(model, env.num_envs, device, deterministic=True)
 
+    out = {}
     with torch.no_grad():
-        metrics, _, _ = evaluate_setting(factory, "cluttered-easy", env_cfg, cfg, runner.device)
-    return metrics
+        for name in settings:
+            m, _, _ = evaluate_setting(factory, name, env_cfg, cfg, device)
+            out[name] = {k: m[k] for k in ("sr", "cr", "mte_target_m", "mte_spawn_m",
+                                           "mte_velocity_mps", "at_s")}  # fmt: skip
+    return out
 
 
-def _mean_recent(history: list[dict], key: str, n: int = 10) -> float | None:
-    vals = [h[key] for h in history[-n:] if key in h]
-    return sum(vals) / len(vals) if vals else None
+def _samples(trainer, cfg) -> int:
+    """Env samples this trainer has consumed (a PPO stage counts from its start)."""
+    if hasattr(trainer, "samples"):
+        return int(trainer.samples)
+    return int(trainer.iteration) * cfg.ppo.num_steps * cfg.runner.num_envs
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--preset", default="cpu")
-    p.add_argument("--minutes", type=float, default=60.0, help="training wall time [min]")
-    p.add_argument("--eval-every", type=float, default=10.0, help="evaluate every ... [min]")
-    p.add_argument("--eval-episodes", type=int, default=64)
-    p.add_argument("--eval-layouts", type=int, default=8)
-    p.add_argument("--eval-seed", type=int, default=0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--num-envs", type=int, default=None)
-    p.add_argument("--threads", type=int, default=0)
-    p.add_argument("--out", default="bench_learning")
-    p.add_argument("--resume", default=None, help="continue from this checkpoint")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="dotted config override, VALUE a Python literal (repeatable), e.g. "
-        "--set env.curriculum.goal_distance_init='(1.0, 6.0)'",
-    )
-    args = p.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    out = Path(args.out)
-    over = {"seed": args.seed, "runner.progress": False, "runner.iterations": 10**9}
-    if args.num_envs:
-        over["runner.num_envs"] = args.num_envs
-    for item in args.set:
+def _parse_overrides(items: list[str], p: argparse.ArgumentParser) -> dict:
+    over = {}
+    for item in items:
         key, sep, value = item.partition("=")
         if not sep:
             p.error(f"--set wants KEY=VALUE, got {item!r}")
@@ -106,94 +83,155 @@ def main() -> None:
             over[key] = ast.literal_eval(value)
         except (ValueError, SyntaxError):
             over[key] = value  # a bare string
+    return over
+
+
+def plot(curves: dict[str, list[dict]], settings: list[str], path: Path) -> Path:
+    """SR and target MTE per setting against training minutes and samples, one line per curve."""
+    from guide.eval.plots import _plt
+
+    plt = _plt()
+    rows = [("sr", "SR [%]"), ("mte_target_m", "target MTE [m]")]
+    fig, axes = plt.subplots(len(rows) * len(settings), 2, figsize=(10, 2.4 * len(rows) * len(settings)),
+                             squeeze=False)  # fmt: skip
+    for label, curve in curves.items():
+        for i, setting in enumerate(settings):
+            for j, (key, name) in enumerate(rows):
+                ax_row = axes[i * len(rows) + j]
+                ys = [r["eval"].get(setting, {}).get(key) for r in curve]
+                for ax, xkey, xlabel in ((ax_row[0], "train_min", "training wall time [min]"),
+                                         (ax_row[1], "samples", "env samples")):  # fmt: skip
+                    xs = [r[xkey] for r in curve]
+                    pts = [(x, y) for x, y in zip(xs, ys) if y is not None]
+                    if pts:
+                        ax.plot(*zip(*pts), marker="o", ms=3, lw=1.2, label=label)
+                    ax.set_ylabel(f"{setting}\n{name}", fontsize=8)
+                    ax.set_xlabel(xlabel, fontsize=8)
+                    ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def compare(paths: list[str], out: Path) -> None:
+    """One figure of several benchmark runs (their ``learning_curve.json``)."""
+    curves, settings = {}, []
+    for p in paths:
+        data = json.loads(Path(p).read_text())
+        curves[data.get("label", data["preset"])] = data["curve"]
+        settings = settings or data["settings"]
+    plot(curves, settings, out)
+    print(f"wrote {out}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--preset", default="cpu")
+    p.add_argument("--label", default=None, help="curve name in plots (default: the preset)")
+    p.add_argument("--stage-minutes", default="", help="stage budgets, e.g. dagger=60,ppo=30")
+    p.add_argument("--eval-every", type=float, default=10.0, help="evaluate every ... [min]")
+    p.add_argument("--settings", default="cluttered-easy,maze-easy")
+    p.add_argument("--eval-episodes", type=int, default=64)
+    p.add_argument("--eval-layouts", type=int, default=8)
+    p.add_argument("--eval-seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default="bench_learning")
+    p.add_argument("--resume", action="store_true", help="continue the benchmark in --out")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="dotted config override, VALUE a Python literal (repeatable)")  # fmt: skip
+    p.add_argument("--compare", nargs="+", help="plot these learning_curve.json files together")
+    args = p.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    out = Path(args.out)
+    if args.compare:
+        compare(args.compare, out)
+        return
+    torch.set_num_threads(max(1, args.threads))
+    from guide.workflows.recipe import stage_trainers
+
+    over = {"seed": args.seed, "runner.progress": False}
+    for item in filter(None, args.stage_minutes.split(",")):
+        stage, _, minutes = item.partition("=")
+        if stage not in BUDGET_KEYS:
+            p.error(f"--stage-minutes: unknown stage {stage!r} (valid: {', '.join(BUDGET_KEYS)})")
+        over[BUDGET_KEYS[stage]] = float(minutes) * 60.0
+    over.update(_parse_overrides(args.set, p))
     cfg = override(get_train_config(args.preset), over)
-    runner = make_runner(cfg, out / "run")
+    settings = [s for s in args.settings.split(",") if s]
     curve_path = out / "learning_curve.json"
     curve: list[dict] = []
-    train_s = 0.0
-    if args.resume:
-        ckpt = load_checkpoint(args.resume)
-        runner.load(ckpt, strict_config=False)
-        if curve_path.is_file():
-            prev = json.loads(curve_path.read_text())
-            curve, train_s = prev["curve"], prev["curve"][-1]["train_min"] * 60.0
-    samples_per_it = cfg.ppo.num_steps * cfg.runner.num_envs
+    done_min, done_samples = 0.0, 0
+    if args.resume and curve_path.is_file():
+        prev = json.loads(curve_path.read_text())
+        curve = prev["curve"]
+        done_min, done_samples = prev.get("finished_min", 0.0), prev.get("finished_samples", 0)
+    elif out.exists() and any(out.iterdir()):
+        p.error(f"{out} exists and is not empty; --resume continues it, or choose another --out")
+    load = os.getloadavg()[0]
 
-    def record() -> None:
+    def record(stage: str, trainer) -> None:
         t0 = time.perf_counter()
-        m = evaluate(runner, cfg.env, args.eval_episodes, args.eval_layouts, args.eval_seed)
-        m_pose = evaluate(
-            runner, cfg.env, args.eval_episodes, args.eval_layouts, args.eval_seed, pose=True
-        )
+        ev = evaluate(trainer.model, cfg.env, settings, args.eval_episodes, args.eval_layouts,
+                      args.eval_seed)  # fmt: skip
         row = {
-            "iteration": runner.iteration,
-            "samples": runner.iteration * samples_per_it,
-            "train_min": train_s / 60.0,
-            "eval_sr": m["sr"],
-            "eval_sr_pose": m_pose["sr"],
-            "eval_final_distance_m": m["final_distance_m"],
-            "eval_mte_target_m": m["mte_target_m"],
-            "eval_mte_spawn_m": m["mte_spawn_m"],
-            "eval_mte_velocity_mps": m["mte_velocity_mps"],
-            "eval_cr": m["cr"],
-            "train_success": _mean_recent(runner.history, "episode/success"),
-            "train_goal_error_m": _mean_recent(runner.history, "anchor/goal_error_m"),
-            "train_spawn_error_m": _mean_recent(runner.history, "anchor/spawn_error_m"),
-            "train_vel_error": _mean_recent(runner.history, "anchor/vel_error"),
-            "terrain_level": _mean_recent(runner.history, "env/curriculum/terrain_level", 1),
-            "goal_distance_max": _mean_recent(
-                runner.history, "env/curriculum/goal_distance_max", 1
-            ),
+            "stage": stage,
+            "train_min": done_min + trainer.elapsed_s / 60.0,
+            "samples": done_samples + _samples(trainer, cfg),
+            "eval": ev,
             "eval_s": time.perf_counter() - t0,
+            "load_1min": os.getloadavg()[0],
         }
         curve.append(row)
-
-        def f(v, d=2):
-            return "-" if v is None else f"{v:.{d}f}"
-
-        print(
-            f"it {row['iteration']:5d}  {row['train_min']:6.1f} min  SR {f(row['eval_sr'], 1)} % "
-            f"(pose {f(row['eval_sr_pose'], 1)} %)  "
-            f"final d {f(row['eval_final_distance_m'])} m  MTE target {f(row['eval_mte_target_m'])} m "
-            f"spawn {f(row['eval_mte_spawn_m'])} m vel {f(row['eval_mte_velocity_mps'])} m/s  "
-            f"train success {f(row['train_success'])}  level {f(row['terrain_level'])}  "
-            f"goal max {f(row['goal_distance_max'])} m",
-            flush=True,
+        cells = "  ".join(
+            f"{s}: SR {m['sr']:.1f} % CR {m['cr']:.0f} % MTE {m['mte_target_m'] or float('nan'):.2f} m"
+            for s, m in ev.items()
         )
+        print(f"[{stage}] {row['train_min']:6.1f} min {row['samples'] / 1e6:6.2f} M  {cells}",
+              flush=True)  # fmt: skip
+        write()
+
+    def write() -> None:
         out.mkdir(parents=True, exist_ok=True)
-        curve_path.write_text(json.dumps({"preset": args.preset, "curve": curve}, indent=2))
+        payload = {
+            "preset": args.preset,
+            "label": args.label or args.preset,
+            "settings": settings,
+            "protocol": {"episodes": args.eval_episodes, "layouts": args.eval_layouts,
+                         "seed": args.eval_seed},  # fmt: skip
+            "overrides": over,
+            "load_1min_at_start": load,
+            "cpu_count": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "finished_min": done_min,
+            "finished_samples": done_samples,
+            "curve": curve,
+        }
+        curve_path.write_text(json.dumps(payload, indent=2, default=str))
 
-    if not curve:
-        record()
-    budget = args.minutes * 60.0
-    while train_s < budget:
-        chunk = min(args.eval_every * 60.0, budget - train_s)
-        runner.rcfg = override(runner.rcfg, {"max_time_s": chunk})
-        t0 = time.perf_counter()
-        runner.learn(10**9)
-        train_s += time.perf_counter() - t0
-        record()
-        if runner.stop_requested:  # Ctrl-C / SIGTERM: the runner saved a checkpoint
+    stopped = False
+    for stage, trainer in stage_trainers(cfg, out / "run", resume=args.resume):
+        budget = float(cfg.runner.max_time_s if stage == "ppo" else getattr(cfg, stage).max_time_s)
+        if budget <= 0:
+            p.error(f"stage {stage} needs a time budget (--stage-minutes {stage}=M)")
+        if not curve:
+            record(stage, trainer)
+        try:
+            while trainer.elapsed_s < budget and not stopped:
+                trainer.learn(until_s=min(budget, trainer.elapsed_s + args.eval_every * 60.0))
+                record(stage, trainer)
+                stopped = trainer.stop_requested
+        finally:
+            trainer.close()
+        done_min += trainer.elapsed_s / 60.0
+        done_samples += _samples(trainer, cfg)
+        write()
+        if stopped:
             break
-    try:
-        from guide.eval.plots import save_learning_curve
-
-        keys = [
-            "eval_sr",
-            "eval_sr_pose",
-            "eval_final_distance_m",
-            "eval_mte_target_m",
-            "eval_mte_spawn_m",
-            "eval_mte_velocity_mps",
-            "train_success",
-        ]
-        hist = {"train_min": [r["train_min"] for r in curve]}
-        for k in keys:
-            hist[k] = [float("nan") if r[k] is None else r[k] for r in curve]
-        save_learning_curve(hist, out / "learning_curve.png", "train_min")
-    except Exception as err:  # the plot is a convenience; the JSON is the result
-        log.warning("no plot: %s", err)
-    runner.close()
+    plot({args.label or args.preset: curve}, settings, out / "learning_curve.png")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from guide.workflows.recipe import run_recipe, stage_env_config
 SMOKE = get_train_config("smoke")
 EST = EstimatorConfig(iterations=2, num_envs=4, num_steps=6, num_epochs=1, num_mini_batches=2)
 DAG = DaggerConfig(iterations=2, num_steps=6, num_mini_batches=2, buffer_rollouts=2,
-                   beta_iterations=2)  # fmt: skip
+                   updates_per_iteration=2, beta_iterations=2)  # fmt: skip
 
 
 def _cfg(**kw):
@@ -45,9 +45,9 @@ def _dagger(cfg, seed=0, run_dir=None):
     return DaggerTrainer(env, model, cfg.dagger, seed, **kw)
 
 
-def test_estimator_env_has_no_depth_and_whole_episodes():
+def test_estimator_env_has_no_depth_and_the_evaluation_length():
     ecfg = stage_env_config(_cfg(), "estimator")
-    assert not ecfg.render_depth and not ecfg.terminate_on_success
+    assert not ecfg.render_depth and ecfg.randomize_first_time_limit
     assert ecfg.episode_length_s == EST.episode_length_s == 60.0
     env = make_env(ecfg, num_envs=2, seed=0)
     obs = env.reset()
@@ -149,7 +149,7 @@ def test_compact_depth_replay_equals_the_full_windows():
     tr.collect()
     roll = tr.buffer[-1]
     nf = tr.obs["depth"].shape[1]
-    seq = roll["depth_seq"]
+    seq = roll["depth_seq"].float()
     t_len = roll["labels"].shape[0]
     # rebuild (T, B, 8, H, W) windows from the compact sequence by the env's own rule
     from guide.networks.sequence import depth_window_index
@@ -157,7 +157,7 @@ def test_compact_depth_replay_equals_the_full_windows():
     idx = depth_window_index(roll["done_prev"], nf)
     env_ids = torch.arange(seq.shape[1]).view(1, -1, 1)
     full = seq.transpose(0, 1)[env_ids, idx]
-    obs = dict(roll["obs"])
+    obs = {k: v.float() for k, v in roll["obs"].items()}
     obs_c = dict(obs, depth_seq=seq)
     obs_f = dict(obs, depth=full)
     args = (roll["state0"], roll["done_prev"], roll["labels"])

@@ -323,19 +323,30 @@ ENV_PRESETS: dict[str, EnvConfig] = {
         goals_per_tile=8,
     ),
     # training presets: success does not end the episode (see terminate_on_success)
-    # cpu: a ~1M-sample budget. Departures from the paper, each measured (cluttered-easy SR
+    # cpu-ppo (plain PPO on a CPU): a ~1M-sample budget. Departures from the paper, each measured (cluttered-easy SR
     # over 64 episodes; docs/training.md): 20 s episodes instead of 60 s (a failed 60 s episode
     # spends 50 s wandering off, 10x fewer episodes end per rollout); a collision weight of -10
     # instead of -50 (at -50 the touches of an untrained policy outweigh all progress; SR
     # 1.6 % -> 10.9 % in 15 min); goals 1-6 m from the start (the goal curriculum needs a 60 %
     # success rate to widen the initial 1-3 m, which an hour on a CPU does not reach, and the
     # benchmarks ask 2-6 m).
-    "cpu": EnvConfig(
+    "cpu-ppo": EnvConfig(
         curriculum=CurriculumConfig(
             terrain_levels=5, terrain_columns=4, max_init_level=1, goal_distance_init=(1.0, 6.0)
         ),
         reward=RewardConfig(collision=-10.0),
         episode_length_s=20.0,
+        terminate_on_success=False,
+        success_truncate_s=2.0,
+        randomize_first_time_limit=True,
+    ),
+    # cpu (the staged recipe: estimator, DAgger, PPO): the paper's rewards and 60 s episodes
+    # (the benchmark's length, so no stage sees an episode time the benchmark does not); goals
+    # start 1-6 m away (the benchmarks ask 2-12 m; the goal curriculum widens it)
+    "cpu": EnvConfig(
+        curriculum=CurriculumConfig(
+            terrain_levels=5, terrain_columns=4, max_init_level=1, goal_distance_init=(1.0, 6.0)
+        ),
         terminate_on_success=False,
         success_truncate_s=2.0,
         randomize_first_time_limit=True,

@@ -155,15 +155,17 @@ class EstimatorConfig:
     """Wall-time budget of the stage [s]; 0 = no limit."""
     num_envs: int = 256
     """Parallel envs of the stage (cheap: no depth rendering)."""
-    num_steps: int = 50
+    num_steps: int = 100
     """Policy steps per chunk; the GRU state carries over from chunk to chunk (the envs run
-    whole episodes), gradients flow within a chunk."""
+    whole episodes), gradients flow within a chunk (10 s: most of a benchmark episode)."""
     episode_length_s: float = 60.0
-    """Episode length [s]: the evaluation's, so the estimator sees late-episode states."""
+    """Episode time limit [s]: the evaluation's, so the estimator sees late-episode states
+    (an episode also ends 2 s after success, like the benchmark's at arrival)."""
     num_epochs: int = 2
     """Passes over each chunk."""
-    num_mini_batches: int = 4
-    """Mini-batches (of whole env sequences) per pass."""
+    num_mini_batches: int = 16
+    """Mini-batches (of whole env sequences) per pass: many small steps learn faster here
+    than few large ones."""
     learning_rate: float = 1e-3
     """Adam learning rate."""
     max_grad_norm: float = 1.0
@@ -196,16 +198,18 @@ class DaggerConfig:
     start (per env and step)."""
     beta_end: float = 0.0
     """... decayed linearly to this ..."""
-    beta_iterations: int = 100
+    beta_iterations: int = 150
     """... over this many iterations."""
     student_noise: float = 0.1
     """Std of Gaussian noise added to the student's executed action [m/s, rad/s]."""
-    buffer_rollouts: int = 4
-    """Rollouts kept (the aggregated data set, a FIFO); each update passes over all of them."""
-    num_epochs: int = 1
-    """Passes over the buffer per iteration."""
+    buffer_rollouts: int = 32
+    """Rollouts kept: the aggregated data set, first in first out (about 27 MB per rollout of
+    128 envs x 36 steps, stored in float16)."""
+    updates_per_iteration: int = 8
+    """Gradient steps per iteration, each on a mini-batch of whole sequences drawn from a
+    random rollout of the buffer."""
     num_mini_batches: int = 4
-    """Mini-batches per rollout in the buffer (each holds whole sequences)."""
+    """A mini-batch holds ``num_envs / num_mini_batches`` envs' sequences."""
     learning_rate: float = 5e-4
     """Adam learning rate."""
     max_grad_norm: float = 1.0
@@ -216,7 +220,7 @@ class DaggerConfig:
     """Weights of the squared imitation error per action axis (vx, vy, wz)."""
 
     def __post_init__(self) -> None:
-        for name in ("num_steps", "buffer_rollouts", "num_epochs", "num_mini_batches"):
+        for name in ("num_steps", "buffer_rollouts", "updates_per_iteration", "num_mini_batches"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"dagger.{name} must be >= 1; got {getattr(self, name)}")
         if self.teacher not in ("field", "explorer"):
@@ -297,18 +301,41 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
         runner=RunnerConfig(num_envs=4, iterations=2, save_interval=1, progress=False),
         preset="smoke",
     ),
-    # a 2-core laptop run of about an hour (~1M samples). Departures from Table 3, measured in
-    # 15-min runs (docs/training.md): 3 epochs instead of 5 on 128 envs (the update is ~80 % of
-    # an iteration on CPU; more, fresher data per second) and an anchor-loss weight of 5 (the
-    # estimator is the bottleneck at this budget: cluttered-easy SR 10.9 % -> 21.9 %).
+    # the staged CPU recipe (docs/training.md): estimator pretraining without depth, DAgger
+    # from the privileged field teacher, then the paper's multi-critic PPO from that warm start
+    # (critic warm-up first); the paper's rewards and 60 s episodes. Each stage has a wall-time
+    # budget; the iteration counts only bound it.
     "cpu": TrainConfig(
         env=ENV_PRESETS["cpu"],
         network=NETWORK_PRESETS["small"],
+        ppo=PPOConfig(
+            num_epochs=3,
+            estimation_coef=5.0,
+            learning_rate=3e-4,
+            critic_warmup_iterations=20,
+        ),
+        runner=RunnerConfig(
+            num_envs=128, iterations=10**6, save_interval=10, torch_threads=1, max_time_s=1800.0
+        ),
+        stages=("estimator", "dagger", "ppo"),
+        estimator=EstimatorConfig(iterations=10**6, max_time_s=1800.0),
+        dagger=DaggerConfig(iterations=10**6, max_time_s=3600.0),
+        preset="cpu",
+    ),
+    # plain PPO on a 2-core laptop, about an hour (~1M samples): the comparison for the staged
+    # recipe. Departures from Table 3, measured in 15-min runs (docs/training.md): 3 epochs
+    # instead of 5 on 128 envs (the update is ~80 % of an iteration on CPU; more, fresher data
+    # per second) and an anchor-loss weight of 5 (the estimator is the bottleneck at this
+    # budget: cluttered-easy SR 10.9 % -> 21.9 %); 20 s episodes, so the episode-time input is
+    # clamped at 20 s (the benchmark runs 60 s).
+    "cpu-ppo": TrainConfig(
+        env=ENV_PRESETS["cpu-ppo"],
+        network=dataclasses.replace(NETWORK_PRESETS["small"], time_saturation_s=20.0),
         ppo=PPOConfig(num_epochs=3, estimation_coef=5.0),
         # one torch thread: on a shared 2-core CPU two OpenMP threads per process were measured
         # up to ~70x slower per op (barrier spinning); on an idle machine try torch_threads=2
         runner=RunnerConfig(num_envs=128, iterations=400, save_interval=10, torch_threads=1),
-        preset="cpu",
+        preset="cpu-ppo",
     ),
     # the paper's scale: 2,048 envs on one GPU, Table 3 hyper-parameters
     "paper": TrainConfig(

@@ -192,7 +192,7 @@ class ExcitationDriver:
         self,
         env,
         generator: torch.Generator,
-        probs: tuple[float, float, float, float] = (0.6, 0.1, 0.1, 0.2),
+        probs: tuple[float, float, float, float] = (0.75, 0.1, 0.05, 0.1),
         segment_s: tuple[float, float] = (1.0, 4.0),
         speed_scale: tuple[float, float] = (0.3, 1.2),
     ) -> None:

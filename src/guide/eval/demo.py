@@ -1,9 +1,11 @@
-"""The quick-start job: train a small policy on CPU for a bounded time, evaluate it on a
-reduced benchmark suite beside the two baselines, and write a report folder.
+"""The quick-start job: train a small policy on CPU for a bounded time (the preset's staged
+recipe), evaluate it on a reduced benchmark suite beside the shipped model and the baselines,
+and write a report folder.
 
 ``out/`` receives ``run/`` (checkpoints, TensorBoard events, resolved config),
 ``history.json`` and ``learning_curve.png``, ``results.json`` and ``results.md`` (the paper's
-tables for the policy, the oracle and the classical baseline), per-setting trajectory plots,
+tables for the policy, the shipped model and the oracle, explorer and classical baselines),
+per-setting trajectory plots,
 an episode GIF, and ``report.md`` tying them together.
 """
 
@@ -45,7 +47,7 @@ class DemoConfig:
     out: str = "report"
     """Report folder (created)."""
     minutes: float = 12.0
-    """Training wall time [min]."""
+    """Training wall time [min], over the preset's stages in the proportions of their budgets."""
     preset: str = "cpu"
     """Training preset (``guide.config.rl.TRAIN_PRESETS``)."""
     variant: str = "full"
@@ -61,7 +63,7 @@ class DemoConfig:
     episodes: int = 20
     """Episodes per setting."""
     baselines: bool = True
-    """Also evaluate the oracle and classical baselines on the same suite."""
+    """Also evaluate the oracle, explorer and classical baselines on the same suite."""
     shipped: str = "auto"
     """Also evaluate this shipped checkpoint (``models/``, see ``guide.rl.accumulate``) on the
     same suite, as the reference of what longer training reaches; ``"auto"`` =
@@ -83,33 +85,57 @@ def _git_hash() -> str:
         return "unknown"
 
 
+STAGE_BUDGETS = {
+    "estimator": "estimator.max_time_s",
+    "dagger": "dagger.max_time_s",
+    "ppo": "runner.max_time_s",
+}
+
+
+def stage_budgets(tcfg, minutes: float) -> dict[str, float]:
+    """The preset's stage budgets [s] scaled to ``minutes`` in total (their proportions kept;
+    a stage without a budget gets an equal share)."""
+    from guide.config.base import to_dict
+
+    flat = to_dict(tcfg)
+    own = {}
+    for stage in tcfg.stages:
+        group, key = STAGE_BUDGETS[stage].split(".")
+        own[stage] = float(flat[group][key])
+    if not all(v > 0 for v in own.values()):
+        own = {s: 1.0 for s in own}
+    total = sum(own.values())
+    return {s: minutes * 60.0 * v / total for s, v in own.items()}
+
+
 def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
-    """Train for ``cfg.minutes``; returns the final checkpoint and the per-iteration stats."""
+    """Train the preset's recipe for ``cfg.minutes`` in total (split over its stages as
+    :func:`stage_budgets`); returns the final checkpoint and the per-iteration statistics
+    of every stage (each row tagged with its ``stage``)."""
     from guide.config.base import override
     from guide.config.rl import get_train_config
-    from guide.rl.distributed import DistContext
-    from guide.rl.factory import make_runner
+    from guide.workflows.recipe import run_recipe
 
     tcfg = get_train_config(cfg.preset)
     overrides: dict[str, Any] = {
         "variant": cfg.variant,
         "seed": cfg.seed,
-        "runner.max_time_s": cfg.minutes * 60.0,
         "runner.iterations": max(tcfg.runner.iterations, 100_000),
         "runner.out": str(out),
         "runner.run_name": "run",
         "runner.save_interval": 10,
     }
+    for stage, seconds in stage_budgets(tcfg, cfg.minutes).items():
+        overrides[STAGE_BUDGETS[stage]] = seconds
     if cfg.num_envs:
         overrides["runner.num_envs"] = cfg.num_envs
     tcfg = override(tcfg, overrides)
     device = torch.device(tcfg.runner.device if torch.cuda.is_available() else "cpu")
-    runner = make_runner(tcfg, out / "run", DistContext(), device)
-    try:
-        history = runner.learn()
-    finally:
-        runner.close()
-    return Path(runner.last_checkpoint), history
+    result = run_recipe(tcfg, out / "run", device)
+    history = [
+        {**row, "stage": stage} for stage, rows in result.history.items() for row in rows
+    ]
+    return Path(result.checkpoint), history
 
 
 def shipped_checkpoint(cfg: DemoConfig) -> Path | None:
@@ -177,7 +203,11 @@ def run_demo(cfg: DemoConfig) -> Path:
     if shipped is not None:
         rows.append((str(shipped), None, None, f"GUIDE ({cfg.variant}, shipped {shipped.name})"))
     if cfg.baselines:
-        rows += [(None, "oracle", out / "oracle", None), (None, "classical", None, None)]
+        rows += [
+            (None, "oracle", out / "oracle", None),
+            (None, "explorer", None, None),
+            (None, "classical", None, None),
+        ]
     t1 = time.perf_counter()
     for checkpoint, baseline, plots, label in rows:
         factory, env_cfg, name = controller_factory(checkpoint, baseline, "cpu")
@@ -207,8 +237,8 @@ def run_demo(cfg: DemoConfig) -> Path:
 def _report_text(
     cfg: DemoConfig, meta: dict[str, Any], history: Sequence[dict[str, float]], md: str, out: Path
 ) -> str:
-    first = history[0] if history else {}
-    last = history[-1] if history else {}
+    stages = list(dict.fromkeys(h.get("stage", "ppo") for h in history))
+    ends = {st: [h for h in history if h.get("stage", "ppo") == st][-1] for st in stages}
 
     def fmt(h: dict[str, float], key: str) -> str:
         return f"{h[key]:.3f}" if key in h else "n/a"
@@ -223,12 +253,14 @@ def _report_text(
         "",
         "## Learning",
         "",
-        "| | first iteration | last iteration |",
-        "|---|---|---|",
+        "At the end of each stage (rollout statistics of its last iteration):",
+        "",
+        "| | " + " | ".join(stages) + " |",
+        "|---|" + "---|" * len(stages),
     ]
     for key in CURVE_KEYS:
-        if key in first or key in last:
-            lines.append(f"| {key} | {fmt(first, key)} | {fmt(last, key)} |")
+        if any(key in h for h in ends.values()):
+            lines.append(f"| {key} | " + " | ".join(fmt(ends[st], key) for st in stages) + " |")
     lines += [
         "",
         "![learning curve](learning_curve.png)",

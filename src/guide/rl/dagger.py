@@ -6,9 +6,11 @@ executes the teacher's action with probability ``beta`` (decayed linearly to ``b
 and the student's otherwise, and the teacher's action is stored as the label either way
 (DAgger: the teacher labels the student's state distribution). The update replays whole
 recurrent sequences as PPO does, from the stored initial recurrent state, with the depth kept
-compact (one encoded frame per step), and minimises the weighted squared error of the
+compact (one frame per step) and in float16, and minimises the weighted squared error of the
 student's mean action to the label plus ``estimation_coef`` times the anchor loss. The last
-``buffer_rollouts`` rollouts form the aggregated data set. The critics are not touched.
+``buffer_rollouts`` rollouts form the aggregated data set; each iteration takes
+``updates_per_iteration`` gradient steps on mini-batches drawn from it. The critics are not
+touched.
 """
 
 from __future__ import annotations
@@ -114,9 +116,11 @@ class DaggerTrainer(StageTrainer):
         self.state = self.model.refresh_depth_cache(self.state, self.obs["depth"])
         depth = self.obs["depth"]
         nf = depth.shape[1]
+        half = torch.float16
         roll = {
-            "obs": {k: torch.empty((t_len, *self.obs[k].shape), device=dev) for k in DAGGER_KEYS},
-            "depth_seq": torch.empty((nf - 1 + t_len, n, *depth.shape[2:]), device=dev),
+            "obs": {k: torch.empty((t_len, *self.obs[k].shape), device=dev, dtype=half)
+                    for k in DAGGER_KEYS},  # fmt: skip
+            "depth_seq": torch.empty((nf - 1 + t_len, n, *depth.shape[2:]), device=dev, dtype=half),
             "labels": torch.empty((t_len, n, 3), device=dev),
             "done_prev": torch.empty((t_len, n), dtype=torch.bool, device=dev),
             "state0": {k: v.clone() for k, v in self.state.items()},
@@ -164,8 +168,8 @@ class DaggerTrainer(StageTrainer):
 
     # -- update ----------------------------------------------------------------------------------
     def _loss(self, roll: Mapping[str, Any], ids: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        obs = {k: v.index_select(1, ids) for k, v in roll["obs"].items()}
-        obs["depth_seq"] = roll["depth_seq"].index_select(1, ids)
+        obs = {k: v.index_select(1, ids).float() for k, v in roll["obs"].items()}
+        obs["depth_seq"] = roll["depth_seq"].index_select(1, ids).float()
         labels = roll["labels"].index_select(1, ids)
         state0 = {k: v.index_select(0, ids) for k, v in roll["state0"].items()}
         ev = self.model.evaluate(
@@ -177,30 +181,26 @@ class DaggerTrainer(StageTrainer):
         return loss, {"loss/imitation": imitation.detach(), "loss/estimation": est.detach()}
 
     def update(self) -> dict[str, float]:
-        """``num_epochs`` passes over the buffer, ``num_mini_batches`` per rollout."""
+        """``updates_per_iteration`` gradient steps, each on the sequences of
+        ``num_envs / num_mini_batches`` random envs of a random rollout of the buffer."""
         self.model.train()
         c = self.cfg
         sums: dict[str, torch.Tensor] = {}
-        count = 0
-        for _ in range(c.num_epochs):
-            order = torch.randperm(len(self.buffer), generator=self.batch_gen).tolist()
-            for r in order:
-                roll = self.buffer[r]
-                perm = torch.randperm(self.env.num_envs, generator=self.batch_gen).to(self.device)
-                for ids in perm.tensor_split(c.num_mini_batches):
-                    loss, parts = self._loss(roll, ids)
-                    if not torch.isfinite(loss):
-                        raise FloatingPointError(
-                            f"non-finite DAgger loss at iteration {self.iteration}"
-                        )
-                    self.optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                    nn.utils.clip_grad_norm_(self.params, c.max_grad_norm)
-                    self.optimizer.step()
-                    for k, v in parts.items():
-                        sums[k] = sums.get(k, 0.0) + v
-                    count += 1
-        return {k: float(v) / max(count, 1) for k, v in sums.items()}
+        n = self.env.num_envs
+        size = max(1, n // c.num_mini_batches)
+        for _ in range(c.updates_per_iteration):
+            r = int(torch.randint(len(self.buffer), (1,), generator=self.batch_gen))
+            ids = torch.randperm(n, generator=self.batch_gen)[:size].to(self.device)
+            loss, parts = self._loss(self.buffer[r], ids)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"non-finite DAgger loss at iteration {self.iteration}")
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(self.params, c.max_grad_norm)
+            self.optimizer.step()
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+        return {k: float(v) / c.updates_per_iteration for k, v in sums.items()}
 
     def iterate(self) -> dict[str, float]:
         t0 = time.perf_counter()

@@ -35,7 +35,8 @@ def estimator_parameters(model: nn.Module) -> list[nn.Parameter]:
 
 
 def anchor_errors(anchors: Mapping[str, torch.Tensor], obs: Mapping[str, torch.Tensor]) -> dict:
-    """Mean anchor errors: velocity L2 [m/s], goal / spawn xy L2 [m] of the heads present."""
+    """Mean anchor errors of the heads present, named as the PPO runner logs them: velocity L2
+    ``anchor/vel_error`` [m/s], goal / spawn xy L2 ``anchor/goal_error_m`` [m] ..."""
     from guide.networks.guide_net import ANCHOR_KEYS
 
     out = {}
@@ -43,7 +44,9 @@ def anchor_errors(anchors: Mapping[str, torch.Tensor], obs: Mapping[str, torch.T
         if name in anchors:
             dims = 3 if name == "vel" else 2
             err = torch.linalg.vector_norm(anchors[name][..., :dims] - obs[key][..., :dims], dim=-1)
-            out[f"anchor/{name}_error"] = float(err.mean())
+            out["anchor/vel_error" if name == "vel" else f"anchor/{name}_error_m"] = float(
+                err.mean()
+            )
     return out
 
 
@@ -148,6 +151,6 @@ class EstimatorTrainer(StageTrainer):
     def postfix(self, stats: Mapping[str, float]) -> dict[str, str]:
         return {
             "it": str(self.iteration),
-            "goal_m": f"{stats.get('anchor/goal_error', float('nan')):.2f}",
+            "goal_m": f"{stats.get('anchor/goal_error_m', float('nan')):.2f}",
             "sps": f"{stats['perf/samples_per_s']:.0f}",
         }

@@ -152,6 +152,8 @@ class Runner:
             ppo.num_steps, self.num_envs, len(self.value_groups), self.device
         )
         self.iteration = 0
+        self.elapsed_s = 0.0
+        """Training wall time of the run so far, over resumes [s] (``max_time_s`` counts it)."""
         self.critic_warmup_until = ppo.critic_warmup_iterations
         """Iterations below this train only the critics (``PPOConfig.critic_warmup_iterations``
         counted from the start of the run, or from a warm start: see ``guide.workflows``)."""
@@ -331,6 +333,7 @@ class Runner:
             "format_version": FORMAT_VERSION,
             "iteration": self.iteration,
             "critic_warmup_until": self.critic_warmup_until,
+            "elapsed_s": self.elapsed_s,
             "model": _to_cpu(self.model.state_dict()),
             "optimizer": _to_cpu(self.ppo.optimizer.state_dict()),
             "learning_rate": self.ppo.learning_rate,
@@ -393,6 +396,7 @@ class Runner:
             self.ppo.value_norm.load_state_dict(_to_device(ckpt["value_norm"], self.device))
         self.iteration = int(ckpt["iteration"])
         self.critic_warmup_until = int(ckpt.get("critic_warmup_until", 0))
+        self.elapsed_s = float(ckpt.get("elapsed_s", 0.0))
         ranks = ckpt.get("ranks") or []
         same_layout = (
             int(meta.get("world_size", 1)) == self.dist.world_size
@@ -484,10 +488,14 @@ class Runner:
         flag = torch.tensor([1.0 if (self._stop or timed_out) else 0.0], device=self.device)
         return bool(self.dist.all_reduce_sum(flag) > 0)
 
-    def learn(self, iterations: int | None = None) -> list[dict[str, float]]:
+    def learn(
+        self, iterations: int | None = None, until_s: float | None = None
+    ) -> list[dict[str, float]]:
         """Train until ``iterations`` (default ``runner.iterations``) have been completed,
-        a signal arrives or ``runner.max_time_s`` passes; always ends with a checkpoint (when
-        there is a run directory). Returns the per-iteration statistics of this call.
+        a signal arrives or the run's training wall time (:attr:`elapsed_s`, counted over
+        resumes) reaches ``runner.max_time_s`` (or ``until_s``, a pause between the chunks of
+        a benchmark); always ends with a checkpoint (when there is a run directory). Returns
+        the per-iteration statistics of this call.
 
         Raises:
             TrainingStopped: a loss or gradient became NaN / inf (no step was applied from it;
@@ -502,14 +510,17 @@ class Runner:
             from tqdm import tqdm
 
             if self.rcfg.max_time_s > 0:  # a time budget: the bar (and its ETA) counts seconds
-                bar = tqdm(total=round(self.rcfg.max_time_s), desc="train", unit="s",
-                           dynamic_ncols=True)  # fmt: skip
+                bar = tqdm(total=round(self.rcfg.max_time_s), initial=round(self.elapsed_s),
+                           desc="train", unit="s", dynamic_ncols=True)  # fmt: skip
             else:
                 bar = tqdm(total=target, initial=self.iteration, desc="train", unit="it",
                            dynamic_ncols=True)  # fmt: skip
-        t_begin = time.perf_counter()
+        budget = self.rcfg.max_time_s
+        if until_s is not None:
+            budget = until_s if budget <= 0 else min(budget, until_s)
         try:
-            while self.iteration < target:
+            while self.iteration < target and not (budget > 0 and self.elapsed_s >= budget):
+                t_iter = time.perf_counter()
                 try:
                     stats = self.iterate()
                 except NonFiniteLossError as err:
@@ -521,10 +532,11 @@ class Runner:
                     raise TrainingStopped(
                         f"training stopped at iteration {self.iteration + 1}: {err}; {where}"
                     ) from err
+                self.elapsed_s += time.perf_counter() - t_iter
                 self._log(stats)
                 if bar is not None:
                     if self.rcfg.max_time_s > 0:
-                        bar.n = min(bar.total, round(time.perf_counter() - t_begin))
+                        bar.n = min(bar.total, round(self.elapsed_s))
                         bar.refresh()
                     else:
                         bar.update(1)
@@ -536,10 +548,7 @@ class Runner:
                     ck = self.checkpoint_dict()
                     if self.dist.is_main and self.run_dir is not None:
                         atomic_save(ck, self.run_dir / f"model_{self.iteration:06d}.pt")
-                timed_out = (
-                    self.rcfg.max_time_s > 0
-                    and time.perf_counter() - t_begin >= self.rcfg.max_time_s
-                )
+                timed_out = budget > 0 and self.elapsed_s >= budget
                 stop = self._stop_all(timed_out)
                 if (
                     stop

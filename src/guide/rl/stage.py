@@ -70,7 +70,7 @@ class StageTrainer:
         model: the actor-critic being trained (on ``env.device``).
         seed: stage seed (its generators derive from it).
         iterations: iterations to reach.
-        max_time_s: wall-time budget of one :meth:`learn` call [s]; 0 = none.
+        max_time_s: training wall-time budget of the stage, counted over resumes [s]; 0 = none.
         run_dir: where ``<name>.pt`` and TensorBoard events go; None writes nothing.
         config_dict: the resolved run config stored in checkpoints.
         save_interval, progress, tensorboard: as ``RunnerConfig``.
@@ -108,6 +108,8 @@ class StageTrainer:
         self.value_groups = tuple(value_groups)
         self.iteration = 0
         self.samples = 0
+        self.elapsed_s = 0.0
+        """Training wall time of the stage so far, over resumes [s] (the budget counts it)."""
         self.complete = False
         self.history: list[dict[str, float]] = []
         self.optimizer: torch.optim.Optimizer | None = None
@@ -144,6 +146,7 @@ class StageTrainer:
             "complete": self.complete,
             "iteration": self.iteration,
             "samples": self.samples,
+            "elapsed_s": self.elapsed_s,
             "model": to_cpu(self.model.state_dict()),
             "optimizer": to_cpu(self.optimizer.state_dict()),
             "config": self.config_dict,
@@ -183,6 +186,7 @@ class StageTrainer:
             raise CheckpointError(f"optimizer state does not fit this stage: {err}") from err
         self.iteration = int(ckpt["iteration"])
         self.samples = int(ckpt.get("samples", 0))
+        self.elapsed_s = float(ckpt.get("elapsed_s", 0.0))
         self.complete = bool(ckpt.get("complete", False))
         restore_rng(ckpt["rng"], self.generators)
         carried = to_device(ckpt.get("carried") or {}, self.device)
@@ -230,10 +234,12 @@ class StageTrainer:
         """True once SIGINT / SIGTERM asked the run to stop."""
         return self._stop
 
-    def learn(self) -> list[dict[str, float]]:
-        """Iterate until :attr:`iterations`, the time budget or a signal; checkpoints as the
-        module docstring says. Marks the stage complete when it reached its end (iterations or
-        budget), not when a signal stopped it. Returns this call's statistics."""
+    def learn(self, until_s: float | None = None) -> list[dict[str, float]]:
+        """Iterate until :attr:`iterations`, the time budget (:attr:`max_time_s` of training
+        wall time, counted over resumes) or a signal; checkpoints as the module docstring
+        says. ``until_s`` pauses it earlier, once :attr:`elapsed_s` reaches it (a benchmark
+        evaluating between chunks). Marks the stage complete when it reached its end
+        (iterations or budget), not on a pause or a signal. Returns this call's statistics."""
         start = len(self.history)
         old = self._install_signals()
         bar = None
@@ -241,22 +247,29 @@ class StageTrainer:
             from tqdm import tqdm
 
             if self.max_time_s > 0:
-                bar = tqdm(total=round(self.max_time_s), desc=self.name, unit="s",
-                           dynamic_ncols=True)  # fmt: skip
+                bar = tqdm(total=round(self.max_time_s), initial=round(self.elapsed_s),
+                           desc=self.name, unit="s", dynamic_ncols=True)  # fmt: skip
             else:
                 bar = tqdm(total=self.iterations, initial=self.iteration, desc=self.name,
                            unit="it", dynamic_ncols=True)  # fmt: skip
-        t0 = time.perf_counter()
+        def out_of_budget() -> bool:
+            return self.max_time_s > 0 and self.elapsed_s >= self.max_time_s
+
+        def out_of_time() -> bool:
+            return out_of_budget() or (until_s is not None and self.elapsed_s >= until_s)
+
         try:
-            while self.iteration < self.iterations and not self._stop:
+            while self.iteration < self.iterations and not self._stop and not out_of_time():
+                t0 = time.perf_counter()
                 stats = self.iterate()
+                self.elapsed_s += time.perf_counter() - t0
                 self.iteration += 1
                 stats["iteration"] = float(self.iteration)
                 self.log(stats)
-                timed_out = self.max_time_s > 0 and time.perf_counter() - t0 >= self.max_time_s
+                timed_out = out_of_time()
                 if bar is not None:
                     if self.max_time_s > 0:
-                        bar.n = min(bar.total, round(time.perf_counter() - t0))
+                        bar.n = min(bar.total, round(self.elapsed_s))
                         bar.refresh()
                     else:
                         bar.update(1)
@@ -265,7 +278,7 @@ class StageTrainer:
                     break
                 if self.iteration % self.save_interval == 0:
                     self.save()
-            self.complete = not self._stop
+            self.complete = self.iteration >= self.iterations or out_of_budget()
             self.save()
         finally:
             if bar is not None:

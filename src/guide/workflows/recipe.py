@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,13 @@ import torch
 from guide.config.base import to_dict
 from guide.config.rl import TrainConfig
 
-__all__ = ["RecipeResult", "run_recipe", "stage_checkpoint_names", "stage_env_config"]
+__all__ = [
+    "RecipeResult",
+    "run_recipe",
+    "stage_checkpoint_names",
+    "stage_env_config",
+    "stage_trainers",
+]
 
 log = logging.getLogger(__name__)
 
@@ -47,16 +54,15 @@ class RecipeResult:
 
 
 def stage_env_config(cfg: TrainConfig, stage: str):
-    """The env config a stage trains in: the estimator's has no depth and the stage's episode
-    length, with whole episodes (success does not end them); the others use ``cfg.env``."""
+    """The env config a stage trains in: the estimator's renders no depth and has the stage's
+    episode length (an episode still ends shortly after success, as the benchmark's do, so
+    the estimator sees as many starts as late states); the others use ``cfg.env``."""
     if stage != "estimator":
         return cfg.env
     return dataclasses.replace(
         cfg.env,
         render_depth=False,
         episode_length_s=cfg.estimator.episode_length_s,
-        terminate_on_success=False,
-        success_truncate_s=0.0,
         randomize_first_time_limit=True,
     )
 
@@ -104,6 +110,61 @@ def _warm_start_ppo(runner, cfg: TrainConfig, weights: dict[str, torch.Tensor]) 
     runner.critic_warmup_until = runner.iteration + cfg.ppo.critic_warmup_iterations
 
 
+def stage_trainers(
+    cfg: TrainConfig,
+    run_dir: str | Path | None,
+    device: str | torch.device | None = None,
+    resume: bool = False,
+    init_weights: dict[str, torch.Tensor] | None = None,
+) -> Iterator[tuple[str, Any]]:
+    """The recipe's stages, one trainer at a time, ready to ``learn()``.
+
+    Yields ``(stage, trainer)``: a :class:`guide.rl.stage.StageTrainer` or, for ``ppo``, a
+    :class:`guide.rl.runner.Runner`, built on the weights the previous stage ended with (or
+    ``init_weights``, or a fresh initialisation) and, with ``resume``, loaded from its own
+    checkpoint in ``run_dir``. When the caller asks for the next stage, the trainer's weights
+    are handed on. Stages whose checkpoint is complete are skipped (their weights handed on).
+
+    Args: as :func:`run_recipe`.
+    """
+    from guide.rl.checkpoint import CheckpointError, check_config, load_checkpoint
+    from guide.rl.factory import build_env, make_runner
+
+    dev = torch.device(device if device is not None else cfg.runner.device)
+    run_dir = Path(run_dir) if run_dir is not None else None
+    weights = dict(init_weights) if init_weights is not None else None
+    for stage in cfg.stages:
+        path = _stage_checkpoint(run_dir, stage) if run_dir is not None else None
+        ckpt = None
+        if resume and path is not None and path.is_file():
+            ckpt = load_checkpoint(path, dev)
+            check_config(ckpt["config"], to_dict(cfg), ignore=("runner", "preset"))
+        if stage == "ppo":
+            runner = make_runner(cfg, run_dir, device=dev)
+            if ckpt is not None:
+                runner.load(ckpt, strict_config=False)
+            elif weights is not None:
+                _warm_start_ppo(runner, cfg, weights)
+            yield stage, runner
+            weights = runner.model.state_dict()
+            continue
+        if ckpt is not None and ckpt.get("complete"):
+            log.info("stage %s: complete in %s, skipped", stage, path)
+            weights = ckpt["model"]
+            continue
+        env = build_env_for(cfg, stage, dev, build_env)
+        model = _fresh_model(cfg, env, dev)
+        if weights is not None:
+            model.load_state_dict(weights)
+        trainer = _supervised_stage(cfg, stage, env, model, run_dir)
+        if ckpt is not None:
+            if ckpt.get("stage") != stage:
+                raise CheckpointError(f"{path} is not a {stage} checkpoint")
+            trainer.load(ckpt)
+        yield stage, trainer
+        weights = model.state_dict()
+
+
 def run_recipe(
     cfg: TrainConfig,
     run_dir: str | Path | None,
@@ -121,53 +182,18 @@ def run_recipe(
         init_weights: start the first stage from these weights (``accumulate`` continues a
             shipped model) instead of a fresh initialisation.
     """
-    from guide.rl.checkpoint import CheckpointError, check_config, load_checkpoint
-    from guide.rl.factory import build_env, make_runner
-
-    dev = torch.device(device if device is not None else cfg.runner.device)
-    run_dir = Path(run_dir) if run_dir is not None else None
-    weights = dict(init_weights) if init_weights is not None else None
     history: dict[str, list[dict[str, float]]] = {}
-    last: Path | None = None
+    last = None
+    if resume and run_dir is not None:  # a run whose stages are all complete
+        done = [Path(run_dir) / n for n in stage_checkpoint_names(cfg)]
+        last = next((p for p in reversed(done) if p.is_file()), None)
     model = None
-    for stage in cfg.stages:
-        path = _stage_checkpoint(run_dir, stage) if run_dir is not None else None
-        ckpt = None
-        if resume and path is not None and path.is_file():
-            ckpt = load_checkpoint(path, dev)
-            check_config(ckpt["config"], to_dict(cfg), ignore=("runner", "preset"))
-        if stage == "ppo":
-            runner = make_runner(cfg, run_dir, device=dev)
-            if ckpt is not None:
-                runner.load(ckpt, strict_config=False)
-            elif weights is not None:
-                _warm_start_ppo(runner, cfg, weights)
-            try:
-                history[stage] = runner.learn()
-            finally:
-                runner.close()
-            model, last = runner.model, runner.last_checkpoint
-            if runner.stop_requested:
-                return RecipeResult(last, history, True, model)
-            continue
-        if ckpt is not None and ckpt.get("complete"):
-            log.info("stage %s: complete in %s, skipped", stage, path)
-            weights, last = ckpt["model"], path
-            continue
-        env = build_env_for(cfg, stage, dev, build_env)
-        model = _fresh_model(cfg, env, dev)
-        if weights is not None:
-            model.load_state_dict(weights)
-        trainer = _supervised_stage(cfg, stage, env, model, run_dir)
-        if ckpt is not None:
-            if ckpt.get("stage") != stage:
-                raise CheckpointError(f"{path} is not a {stage} checkpoint")
-            trainer.load(ckpt)
+    for stage, trainer in stage_trainers(cfg, run_dir, device, resume, init_weights):
         try:
             history[stage] = trainer.learn()
         finally:
             trainer.close()
-        weights, last = model.state_dict(), trainer.last_checkpoint
+        model, last = trainer.model, trainer.last_checkpoint or last
         if trainer.stop_requested:
             return RecipeResult(last, history, True, model)
     return RecipeResult(last, history, False, model)
