@@ -33,19 +33,17 @@ import torch
 from guide.config.base import override
 from guide.config.eval import EvalConfig
 from guide.config.rl import get_train_config
+from guide.workflows.recipe import STAGE_BUDGETS
 
 log = logging.getLogger("bench_learning")
 
-BUDGET_KEYS = {
-    "estimator": "estimator.max_time_s",
-    "dagger": "dagger.max_time_s",
-    "ppo": "runner.max_time_s",
-}
 
 
 def evaluate(model, env_cfg, settings, episodes: int, layouts: int, seed: int) -> dict:
-    """Per setting: SR, CR and anchor MTE of ``model`` (deterministic, no deployment pass)."""
-    from guide.eval.controllers import PolicyController
+    """Per setting: SR, CR and anchor MTE of ``model`` driving itself (deterministic, no
+    deployment pass), and ``probe_*``: the MTE of its estimator with the oracle driving the
+    same episodes (meaningful before the policy can drive)."""
+    from guide.eval.controllers import DrivenEstimator, OracleController, PolicyController
     from guide.eval.runner import evaluate_setting
 
     model.eval()
@@ -57,12 +55,19 @@ def evaluate(model, env_cfg, settings, episodes: int, layouts: int, seed: int) -
     def factory(env):
         return PolicyController(model, env.num_envs, device, deterministic=True)
 
+    def probe(env):
+        return DrivenEstimator(factory(env), OracleController(env))
+
+    keys = ("sr", "cr", "mte_target_m", "mte_spawn_m", "mte_velocity_mps", "at_s")
     out = {}
     with torch.no_grad():
         for name in settings:
             m, _, _ = evaluate_setting(factory, name, env_cfg, cfg, device)
-            out[name] = {k: m[k] for k in ("sr", "cr", "mte_target_m", "mte_spawn_m",
-                                           "mte_velocity_mps", "at_s")}  # fmt: skip
+            out[name] = {k: m[k] for k in keys}
+            if getattr(model, "anchor_names", ()):
+                m, _, _ = evaluate_setting(probe, name, env_cfg, cfg, device)
+                for k in ("mte_target_m", "mte_spawn_m", "mte_velocity_mps"):
+                    out[name][f"probe_{k}"] = m[k]
     return out
 
 
@@ -91,7 +96,8 @@ def plot(curves: dict[str, list[dict]], settings: list[str], path: Path) -> Path
     from guide.eval.plots import _plt
 
     plt = _plt()
-    rows = [("sr", "SR [%]"), ("mte_target_m", "target MTE [m]")]
+    rows = [("sr", "SR [%]"), ("mte_target_m", "target MTE [m]"),
+            ("probe_mte_target_m", "target MTE, oracle driving [m]")]  # fmt: skip
     fig, axes = plt.subplots(len(rows) * len(settings), 2, figsize=(10, 2.4 * len(rows) * len(settings)),
                              squeeze=False)  # fmt: skip
     for label, curve in curves.items():
@@ -156,9 +162,9 @@ def main() -> None:
     over = {"seed": args.seed, "runner.progress": False}
     for item in filter(None, args.stage_minutes.split(",")):
         stage, _, minutes = item.partition("=")
-        if stage not in BUDGET_KEYS:
-            p.error(f"--stage-minutes: unknown stage {stage!r} (valid: {', '.join(BUDGET_KEYS)})")
-        over[BUDGET_KEYS[stage]] = float(minutes) * 60.0
+        if stage not in STAGE_BUDGETS:
+            p.error(f"--stage-minutes: unknown stage {stage!r} (valid: {', '.join(STAGE_BUDGETS)})")
+        over[STAGE_BUDGETS[stage]] = float(minutes) * 60.0
     over.update(_parse_overrides(args.set, p))
     cfg = override(get_train_config(args.preset), over)
     settings = [s for s in args.settings.split(",") if s]
@@ -186,8 +192,12 @@ def main() -> None:
             "load_1min": os.getloadavg()[0],
         }
         curve.append(row)
+        def f(v):
+            return "-" if v is None else f"{v:.2f}"
+
         cells = "  ".join(
-            f"{s}: SR {m['sr']:.1f} % CR {m['cr']:.0f} % MTE {m['mte_target_m'] or float('nan'):.2f} m"
+            f"{s}: SR {m['sr']:.1f} % CR {m['cr']:.0f} % MTE {f(m['mte_target_m'])} m "
+            f"(oracle-driven {f(m.get('probe_mte_target_m'))} m)"
             for s, m in ev.items()
         )
         print(f"[{stage}] {row['train_min']:6.1f} min {row['samples'] / 1e6:6.2f} M  {cells}",

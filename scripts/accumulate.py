@@ -2,6 +2,7 @@
 and ship (optionally commit) the result only when it scores higher. See guide.rl.accumulate.
 
     python scripts/accumulate.py --preset paper --device cuda --minutes 50 --commit   # a GPU session
+    python scripts/accumulate.py --preset cpu --minutes 90 --commit  # a CPU round: DAgger + PPO
     python scripts/accumulate.py --preset cpu --candidate runs/<run>/last.pt          # score a finished run
 """
 
@@ -16,7 +17,7 @@ from guide.rl.accumulate import Protocol, accumulate
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--preset", default="cpu", help="training preset (smoke, cpu, paper)")
+    p.add_argument("--preset", default="cpu", help="training preset (smoke, cpu, cpu-ppo, paper)")
     p.add_argument("--variant", default="full")
     p.add_argument("--models", default="models", help="folder of shipped checkpoints")
     p.add_argument("--minutes", type=float, default=60.0, help="training wall time [min]")
@@ -28,6 +29,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per setting")
     p.add_argument("--layouts", type=int, default=10, help="evaluation layouts per setting")
     p.add_argument("--commit", action="store_true", help="git-commit what ships")
+    p.add_argument(
+        "--stages",
+        help="a staged preset's stages for this round, e.g. dagger,ppo (default: all from "
+        "scratch, all but estimator when continuing the shipped model)",
+    )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     protocol = Protocol(tuple(args.settings.split(",")), args.episodes, args.layouts)
@@ -42,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         args.out,
         seed=args.seed,
         commit=args.commit,
+        stages=tuple(args.stages.split(",")) if args.stages else None,
     )
     prev = "none" if res.previous is None else f"{res.previous:.1f} %"
     verdict = "shipped" if res.shipped else "kept the previous checkpoint"

@@ -47,7 +47,7 @@ def _dagger(cfg, seed=0, run_dir=None):
 
 def test_estimator_env_has_no_depth_and_the_evaluation_length():
     ecfg = stage_env_config(_cfg(), "estimator")
-    assert not ecfg.render_depth and ecfg.randomize_first_time_limit
+    assert not ecfg.render_depth and not ecfg.randomize_first_time_limit
     assert ecfg.episode_length_s == EST.episode_length_s == 60.0
     env = make_env(ecfg, num_envs=2, seed=0)
     obs = env.reset()

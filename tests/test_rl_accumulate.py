@@ -108,3 +108,33 @@ def test_demo_reports_the_shipped_checkpoint_beside_its_own_run(tmp_path):
     assert "shipped smoke-full.pt" in report and "GUIDE (full)" in report
     results = json.loads((tmp_path / "report" / "results.json").read_text())
     assert any("shipped" in row for row in results)
+
+
+def test_a_staged_round_continues_the_shipped_model_without_the_estimator(tmp_path):
+    models = tmp_path / "models"
+    kw = dict(models_dir=models, protocol=PROTOCOL, out=tmp_path / "runs", progress=False)
+    staged = {
+        **FAST,
+        "stages": ("estimator", "dagger", "ppo"),
+        "estimator.iterations": 1,
+        "estimator.num_envs": 4,
+        "estimator.num_steps": 4,
+        "dagger.iterations": 1,
+        "dagger.num_steps": 4,
+        "dagger.updates_per_iteration": 1,
+        "runner.iterations": 1,
+    }
+    first = accumulate("smoke", minutes=3.0, overrides=staged, **kw)
+    assert first.shipped and sorted(p.name for p in first.run_dir.glob("*.pt")) == [
+        "dagger.pt",
+        "estimator.pt",
+        "last.pt",
+    ]
+    lineage = json.loads((models / "smoke-full.json").read_text())["lineage"]
+    # samples: estimator 4 envs x 4 steps, DAgger and PPO 4 envs x 4 resp. 8 steps
+    assert lineage[0]["samples_total"] == 16 + 16 + 32
+    assert lineage[0]["stages"] == ["estimator", "dagger", "ppo"]
+    second = accumulate("smoke", minutes=3.0, overrides=staged, **kw)
+    assert not (second.run_dir / "estimator.pt").exists()  # the shipped estimator continues
+    dagger = load_checkpoint(second.run_dir / "dagger.pt")
+    assert dagger["config"]["stages"] == ["dagger", "ppo"]

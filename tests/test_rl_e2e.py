@@ -54,7 +54,7 @@ def test_train_resume_and_load_policy(tmp_path):
 
 
 def test_unknown_preset_and_variant_list_valid_ones():
-    with pytest.raises(ConfigError, match="valid presets: cpu, paper, smoke"):
+    with pytest.raises(ConfigError, match="valid presets: cpu, cpu-ppo, paper, smoke"):
         train_main(["--preset", "fast"])
     with pytest.raises(ConfigError, match="valid variants: full, .*single-critic"):
         train_main(["--preset", "smoke", "--variant", "nope"])

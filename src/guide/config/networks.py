@@ -48,6 +48,13 @@ class NetworkConfig:
     input_scaling: bool = True
     """Map every input by fixed physical scales (``guide.networks.scaling``) before the
     encoders: episode time, joint velocities and metre-sized goal offsets come in O(1)."""
+    odometry_prior: bool = False
+    """Integrate the base pose in the spawn frame from the proprio frames (executed command,
+    gyro yaw rate; ``guide.networks.odometry``) in the recurrent state, and let the goal and
+    spawn heads predict corrections to the anchors it gives. False: the paper's heads, which
+    learn the integration themselves (``cpu`` sets True: docs/training.md)."""
+    proprio_dt: float = 0.005
+    """Period of the proprio frames the odometry prior integrates [s] (200 Hz)."""
     time_saturation_s: float = 0.0
     """Clamp the episode-time input of the actor at this many seconds; 0 = no clamp. For a
     preset that trains shorter episodes than the 60 s benchmark (``cpu-ppo``: 20 s), so the

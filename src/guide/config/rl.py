@@ -153,17 +153,20 @@ class EstimatorConfig:
     """Chunks to collect and train on (stop early with ``max_time_s``)."""
     max_time_s: float = 0.0
     """Wall-time budget of the stage [s]; 0 = no limit."""
-    num_envs: int = 256
+    num_envs: int = 128
     """Parallel envs of the stage (cheap: no depth rendering)."""
-    num_steps: int = 100
-    """Policy steps per chunk; the GRU state carries over from chunk to chunk (the envs run
-    whole episodes), gradients flow within a chunk (10 s: most of a benchmark episode)."""
+    num_steps: int = 600
+    """Policy steps per collection (600 = 60 s, the evaluation's time limit)."""
+    restart: bool = True
+    """Restart every env before each collection, so every replayed sequence begins at an
+    episode start (False: carry the envs and the GRU state from one collection to the next,
+    truncated backpropagation through time; measured far slower to learn, docs/training.md)."""
     episode_length_s: float = 60.0
     """Episode time limit [s]: the evaluation's, so the estimator sees late-episode states
     (an episode also ends 2 s after success, like the benchmark's at arrival)."""
     num_epochs: int = 2
     """Passes over each chunk."""
-    num_mini_batches: int = 16
+    num_mini_batches: int = 32
     """Mini-batches (of whole env sequences) per pass: many small steps learn faster here
     than few large ones."""
     learning_rate: float = 1e-3
@@ -307,7 +310,7 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     # budget; the iteration counts only bound it.
     "cpu": TrainConfig(
         env=ENV_PRESETS["cpu"],
-        network=NETWORK_PRESETS["small"],
+        network=dataclasses.replace(NETWORK_PRESETS["small"], odometry_prior=True),
         ppo=PPOConfig(
             num_epochs=3,
             estimation_coef=5.0,
@@ -318,8 +321,8 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
             num_envs=128, iterations=10**6, save_interval=10, torch_threads=1, max_time_s=1800.0
         ),
         stages=("estimator", "dagger", "ppo"),
-        estimator=EstimatorConfig(iterations=10**6, max_time_s=1800.0),
-        dagger=DaggerConfig(iterations=10**6, max_time_s=3600.0),
+        estimator=EstimatorConfig(iterations=10**6, max_time_s=900.0),
+        dagger=DaggerConfig(iterations=10**6, max_time_s=4500.0),
         preset="cpu",
     ),
     # plain PPO on a 2-core laptop, about an hour (~1M samples): the comparison for the staged

@@ -85,36 +85,13 @@ def _git_hash() -> str:
         return "unknown"
 
 
-STAGE_BUDGETS = {
-    "estimator": "estimator.max_time_s",
-    "dagger": "dagger.max_time_s",
-    "ppo": "runner.max_time_s",
-}
-
-
-def stage_budgets(tcfg, minutes: float) -> dict[str, float]:
-    """The preset's stage budgets [s] scaled to ``minutes`` in total (their proportions kept;
-    a stage without a budget gets an equal share)."""
-    from guide.config.base import to_dict
-
-    flat = to_dict(tcfg)
-    own = {}
-    for stage in tcfg.stages:
-        group, key = STAGE_BUDGETS[stage].split(".")
-        own[stage] = float(flat[group][key])
-    if not all(v > 0 for v in own.values()):
-        own = {s: 1.0 for s in own}
-    total = sum(own.values())
-    return {s: minutes * 60.0 * v / total for s, v in own.items()}
-
-
 def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
     """Train the preset's recipe for ``cfg.minutes`` in total (split over its stages as
     :func:`stage_budgets`); returns the final checkpoint and the per-iteration statistics
     of every stage (each row tagged with its ``stage``)."""
     from guide.config.base import override
     from guide.config.rl import get_train_config
-    from guide.workflows.recipe import run_recipe
+    from guide.workflows.recipe import STAGE_BUDGETS, run_recipe, stage_budgets
 
     tcfg = get_train_config(cfg.preset)
     overrides: dict[str, Any] = {

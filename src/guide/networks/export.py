@@ -13,12 +13,13 @@ h_prop          (B, Hp)            proprio GRU state
 h_spatial       (B, Hs)            spatial GRU state
 depth_feat      (B, 8, Dd)         features of the last 8 depth frames
 fresh           (B,)               1.0 on the first step of an episode, else 0.0
+pose            (B, 3)             ``odometry_prior`` only: dead-reckoned pose in the spawn frame
 goal_b, spawn_b (B, 3) each        ``gt-train`` only: ground-truth target / spawn (body frame)
 ==============  =================  ==========================================================
 
 and returns ``action_mean (B, 3)`` [vx m/s, vy m/s, wz rad/s], then the enabled anchors
 (``vel``, ``goal``, ``spawn``; (B, 3) each), then the new state ``h_prop_out``,
-``h_spatial_out``, ``depth_feat_out``, ``fresh_out``. The exact names are in
+``h_spatial_out``, ``depth_feat_out``, ``fresh_out`` (and ``pose_out``). The exact names are in
 ``input_names`` / ``output_names``; ``state_shapes(batch)`` gives the zero-state shapes (the
 initial state is zeros with ``fresh = 1``). ``gt-inference`` exports its learned predictors
 (no ground truth on a robot).
@@ -29,7 +30,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from guide.networks.guide_net import ACTOR_KEYS, STATE_KEYS, GuideActorCritic
+from guide.networks.guide_net import ACTOR_KEYS, GuideActorCritic
 
 
 class ActorExport(nn.Module):
@@ -39,38 +40,32 @@ class ActorExport(nn.Module):
         super().__init__()
         self.model = model
         self.gt_train = model.spec.gt_train
+        self.state_keys = tuple(model.state_keys)
         extra = ("goal_b", "spawn_b") if self.gt_train else ()
-        self.input_names: list[str] = [*ACTOR_KEYS, *STATE_KEYS, *extra]
+        self.input_names: list[str] = [*ACTOR_KEYS, *self.state_keys, *extra]
         self.anchor_names: list[str] = list(model.anchor_names)
         self.output_names: list[str] = [
             "action_mean",
             *self.anchor_names,
-            *(f"{k}_out" for k in STATE_KEYS),
+            *(f"{k}_out" for k in self.state_keys),
         ]
 
     def state_shapes(self, batch: int = 1) -> dict[str, tuple[int, ...]]:
         """Shapes of the recurrent state inputs for ``batch`` envs."""
         return {k: tuple(v.shape) for k, v in self.model.initial_state(batch, "cpu").items()}
 
-    def forward(
-        self,
-        prop_low: torch.Tensor,
-        prop_high: torch.Tensor,
-        depth: torch.Tensor,
-        goal0: torch.Tensor,
-        h_prop: torch.Tensor,
-        h_spatial: torch.Tensor,
-        depth_feat: torch.Tensor,
-        fresh: torch.Tensor,
-        goal_b: torch.Tensor | None = None,
-        spawn_b: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, ...]:
-        """See the module docstring for the inputs and outputs."""
-        state = {"h_prop": h_prop, "h_spatial": h_spatial, "depth_feat": depth_feat, "fresh": fresh}
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Inputs in :attr:`input_names` order (see the module docstring); outputs in
+        :attr:`output_names` order."""
+        prop_low, prop_high, depth, goal0 = inputs[:4]
+        n = len(self.state_keys)
+        state = dict(zip(self.state_keys, inputs[4 : 4 + n]))
+        goal_b, spawn_b = (inputs[4 + n], inputs[5 + n]) if self.gt_train else (None, None)
         mean, anchors, new = self.model._step(
             prop_low, prop_high, depth[:, -1], goal0, state, goal_b, spawn_b, False
         )
-        return (mean, *(anchors[k] for k in self.anchor_names), *(new[k] for k in STATE_KEYS))
+        return (mean, *(anchors[k] for k in self.anchor_names),
+                *(new[k] for k in self.state_keys))  # fmt: skip
 
     def example_inputs(self, batch: int = 1) -> tuple[torch.Tensor, ...]:
         """Zero inputs of the right shapes (initial state), e.g. for ``torch.onnx.export``."""

@@ -33,6 +33,7 @@ from torch import nn
 
 from guide.config.base import ConfigError
 from guide.config.networks import NetworkConfig, VariantSpec, get_variant
+from guide.networks import odometry
 from guide.networks.layers import AttentionBlock, CrossAttention, GroupedLinear, GroupedMLP, mlp
 from guide.networks.scaling import InputScaling
 from guide.networks.sequence import depth_window_index, gru_scan_with_resets
@@ -44,6 +45,8 @@ CRITIC_KEYS = ("critic_vec", "critic_maps")
 ANCHOR_KEYS = {"vel": "vel_b", "goal": "goal_b", "spawn": "spawn_b"}
 """Anchor name -> observation key of its ground truth."""
 STATE_KEYS = ("h_prop", "h_spatial", "depth_feat", "fresh")
+"""Recurrent state of every model; ``pose`` follows with ``NetworkConfig.odometry_prior``
+(``GuideActorCritic.state_keys`` is the model's own list)."""
 ACTION_DIM = 3
 _LOG_2PI = float(torch.log(torch.tensor(2.0 * torch.pi)))
 
@@ -329,17 +332,43 @@ class GuideActorCritic(nn.Module):
         with torch.no_grad():
             self.actor[-1].weight.mul_(0.01)
             self.actor[-1].bias.zero_()
+            if cfg.odometry_prior:  # the pose heads start as zero corrections to the prior
+                for k in ("goal", "spawn"):
+                    if k in self.anchor_heads:
+                        self.anchor_heads[k][-1].weight.zero_()
+                        self.anchor_heads[k][-1].bias.zero_()
+
+    @property
+    def state_keys(self) -> tuple[str, ...]:
+        """Names of this model's recurrent state tensors (``initial_state`` order)."""
+        return STATE_KEYS + (("pose",) if self.cfg.odometry_prior else ())
+
+    def _with_prior(
+        self, anchors: dict[str, torch.Tensor], pose: torch.Tensor, goal0: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """Anchors with the odometry prior added to the goal / spawn corrections."""
+        if not self.cfg.odometry_prior:
+            return anchors
+        goal, spawn = odometry.anchors_from_pose(pose, goal0)
+        out = dict(anchors)
+        for k, prior in (("goal", goal), ("spawn", spawn)):
+            if k in out:
+                out[k] = out[k] + prior
+        return out
 
     # ------------------------------------------------------------------ state
     def initial_state(self, batch: int, device: torch.device | str) -> dict[str, torch.Tensor]:
         """Zero recurrent state for ``batch`` envs, marked fresh (see module docstring)."""
         cfg = self.cfg
-        return {
+        state = {
             "h_prop": torch.zeros(batch, cfg.prop_gru_dim, device=device),
             "h_spatial": torch.zeros(batch, cfg.spatial_gru_dim, device=device),
             "depth_feat": torch.zeros(batch, self.n_frames, cfg.depth_dim, device=device),
             "fresh": torch.ones(batch, device=device),
         }
+        if cfg.odometry_prior:
+            state["pose"] = torch.zeros(batch, 3, device=device)
+        return state
 
     @staticmethod
     def reset_state(
@@ -434,6 +463,12 @@ class GuideActorCritic(nn.Module):
         tok = self.prop(sc.frames(prop_low), sc.frames(self._high(prop_high)), sc.pose(goal0))
         z_p = self.prop_gru(tok.unsqueeze(0), state["h_prop"].unsqueeze(0))[0][0]
         anchors = {k: head(z_p) for k, head in self.anchor_heads.items()}
+        pose = None
+        if self.cfg.odometry_prior:
+            pose = odometry.integrate_step(
+                state["pose"], prop_high, state["fresh"], self.cfg.proprio_dt
+            )
+            anchors = self._with_prior(anchors, pose, goal0)
         f_new = self.depth_cnn(depth_new).unsqueeze(1)  # (B, 1, Dd)
         fresh = state["fresh"].view(-1, 1, 1) > 0.5
         rolled = torch.cat([state["depth_feat"][:, 1:], f_new], 1)
@@ -448,6 +483,8 @@ class GuideActorCritic(nn.Module):
             "depth_feat": window,
             "fresh": torch.zeros_like(state["fresh"]),
         }
+        if pose is not None:
+            new_state["pose"] = pose
         return mean, anchors, new_state
 
     # ------------------------------------------------------------------ public API
@@ -559,7 +596,7 @@ class GuideActorCritic(nn.Module):
         tb = t_len * b
         flat = _flattener(obs_seq, t_len, b)
         prop_low = flat("prop_low")
-        z_p, h_p, anchors = self._prop_sequence(obs_seq, state["h_prop"], reset)
+        z_p, h_p, anchors, pose = self._prop_sequence(obs_seq, state, reset)
         z_p_flat = z_p.reshape(tb, -1)
         window = self._depth_windows(obs_seq, reset, compact, reencode_depth).reshape(
             tb, self.n_frames, -1
@@ -588,13 +625,17 @@ class GuideActorCritic(nn.Module):
             "depth_feat": window.view(t_len, b, self.n_frames, -1)[-1],
             "fresh": torch.zeros_like(state["fresh"]),
         }
+        if pose is not None:
+            final["pose"] = pose[-1]
         return EvalOutput(mean, self.log_std, log_prob, entropy, anchors, vals, final)
 
     def _prop_sequence(
-        self, obs_seq: Mapping[str, torch.Tensor], h0: torch.Tensor, reset: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
-        """Proprio branch over (T, B): ``(z_p (T, B, Hp), h_last (B, Hp), anchors {k: (T, B, 3)})``;
-        ``h0`` already reset where ``reset[0]``."""
+        self, obs_seq: Mapping[str, torch.Tensor], state: Mapping[str, torch.Tensor],
+        reset: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor], torch.Tensor | None]:
+        """Proprio branch over (T, B): ``(z_p (T, B, Hp), h_last (B, Hp), anchors {k: (T, B,
+        3)}, poses (T, B, 3) or None)``; ``state`` (``h_prop``, ``pose``) already reset where
+        ``reset[0]``."""
         t_len, b = reset.shape
         flat = _flattener(obs_seq, t_len, b)
         sc = self.scaling
@@ -603,10 +644,16 @@ class GuideActorCritic(nn.Module):
             sc.frames(self._high(flat("prop_high"))),
             sc.pose(flat("goal0")),
         )
-        z_p, h_p = gru_scan_with_resets(self.prop_gru, tok.view(t_len, b, -1), h0, reset)
+        z_p, h_p = gru_scan_with_resets(self.prop_gru, tok.view(t_len, b, -1), state["h_prop"], reset)
         z_flat = z_p.reshape(t_len * b, -1)
         anchors = {k: head(z_flat).view(t_len, b, 3) for k, head in self.anchor_heads.items()}
-        return z_p, h_p, anchors
+        pose = None
+        if self.cfg.odometry_prior:
+            pose = odometry.integrate_sequence(
+                state["pose"], obs_seq["prop_high"], reset, self.cfg.proprio_dt
+            )
+            anchors = self._with_prior(anchors, pose, obs_seq["goal0"])
+        return z_p, h_p, anchors, pose
 
     def _depth_windows(
         self,
@@ -648,25 +695,36 @@ class GuideActorCritic(nn.Module):
     def estimate_sequence(
         self,
         obs_seq: Mapping[str, torch.Tensor],
-        h0: torch.Tensor,
+        state: Mapping[str, torch.Tensor],
         done_prev: torch.Tensor,
-    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """The spatial-anchor estimator alone over (T, B): proprio encoder, its GRU and the
-        heads (no depth, no actor, no critic); what estimator pretraining trains.
+    ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """The spatial-anchor estimator alone over (T, B): proprio encoder, its GRU, the
+        heads and the odometry prior (no depth, no actor, no critic); what estimator
+        pretraining trains.
 
         Args:
             obs_seq: ``prop_low``, ``prop_high``, ``goal0`` with (T, B, ...) leading dims.
-            h0: (B, Hp) proprio GRU state before step 0 (``state["h_prop"]``).
-            done_prev: (T, B) bool, as in :meth:`evaluate` (``done_prev[0]`` resets h0).
+            state: ``h_prop`` (B, Hp) (and ``pose`` (B, 3) with the prior) before step 0, as in
+                the recurrent state; :meth:`estimator_state` gives the initial one.
+            done_prev: (T, B) bool, as in :meth:`evaluate` (``done_prev[0]`` resets ``state``).
 
         Returns:
-            ``(anchors {k: (T, B, 3)}, h_last (B, Hp))``.
+            ``(anchors {k: (T, B, 3)}, state after step T-1)``.
         """
         self._need(obs_seq, ("prop_low", "prop_high", "goal0"))
         reset = done_prev.to(torch.bool)
-        h0 = torch.where(reset[0, :, None], torch.zeros_like(h0), h0)
-        _, h_last, anchors = self._prop_sequence(obs_seq, h0, reset)
-        return anchors, h_last
+        state = self.reset_state(state, reset[0])
+        _, h_last, anchors, pose = self._prop_sequence(obs_seq, state, reset)
+        out = {"h_prop": h_last}
+        if pose is not None:
+            out["pose"] = pose[-1]
+        return anchors, out
+
+    def estimator_state(self, batch: int, device: torch.device | str) -> dict[str, torch.Tensor]:
+        """Initial state of :meth:`estimate_sequence` (the estimator's part of the recurrent
+        state)."""
+        full = self.initial_state(batch, device)
+        return {k: full[k] for k in ("h_prop", "pose") if k in full}
 
     def estimation_terms(
         self, anchors: Mapping[str, torch.Tensor], obs: Mapping[str, torch.Tensor]

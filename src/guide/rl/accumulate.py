@@ -137,6 +137,56 @@ def _save_curve(curve: Sequence[Mapping[str, float]], path: Path) -> Path | None
     return save_learning_curve(hist, path, "samples")
 
 
+def _train_ppo(cfg, shipped_pt: Path, device: str) -> tuple[Path, list[dict], Path]:
+    """A PPO-only round: resume the shipped checkpoint (weights, value normaliser, iteration;
+    fresh Adam and envs) or start from scratch."""
+    from guide.rl.checkpoint import load_checkpoint
+    from guide.rl.factory import default_run_dir, make_runner
+
+    runner = make_runner(cfg, default_run_dir(cfg))
+    if shipped_pt.is_file():
+        log.info("resuming from the shipped %s", shipped_pt)
+        runner.load(load_checkpoint(shipped_pt, device), strict_config=False)
+    else:
+        log.info("no %s yet: training from scratch", shipped_pt)
+    start_iteration = runner.iteration
+    runner.learn()
+    runner.close()
+    history = [h for h in runner.history if h.get("iteration", 0) > start_iteration]
+    if runner.last_checkpoint is None:
+        raise RuntimeError(f"the training run {runner.run_dir} wrote no checkpoint")
+    return runner.last_checkpoint, history, runner.run_dir
+
+
+def _train_stages(
+    cfg, shipped_pt: Path, device: str, minutes: float, stages: Sequence[str] | None
+) -> tuple[Path, list[dict], Path]:
+    """A staged round: from the shipped weights, the preset's stages after ``estimator`` (the
+    estimator is trained already) unless ``stages`` names them; from scratch, all of them.
+    ``minutes`` is split over the stages as :func:`guide.workflows.recipe.stage_budgets`."""
+    import dataclasses
+
+    from guide.config.base import override
+    from guide.rl.checkpoint import load_checkpoint
+    from guide.rl.factory import default_run_dir
+    from guide.workflows.recipe import STAGE_BUDGETS, run_recipe, stage_budgets
+
+    init = None
+    if shipped_pt.is_file():
+        log.info("continuing the shipped %s", shipped_pt)
+        init = load_checkpoint(shipped_pt, device)["model"]
+        stages = stages or tuple(s for s in cfg.stages if s != "estimator") or cfg.stages
+    cfg = dataclasses.replace(cfg, stages=tuple(stages or cfg.stages))
+    budgets = stage_budgets(cfg, minutes)
+    cfg = override(cfg, {STAGE_BUDGETS[s]: v for s, v in budgets.items()})
+    run_dir = default_run_dir(cfg)
+    result = run_recipe(cfg, run_dir, device, init_weights=init)
+    if result.checkpoint is None:
+        raise RuntimeError(f"the training run {run_dir} wrote no checkpoint")
+    history = [{**h, "stage": st} for st, rows in result.history.items() for h in rows]
+    return Path(result.checkpoint), history, run_dir
+
+
 def accumulate(
     preset: str,
     variant: str = "full",
@@ -150,6 +200,7 @@ def accumulate(
     seed: int = 0,
     commit: bool = False,
     progress: bool = True,
+    stages: Sequence[str] | None = None,
 ) -> RoundResult:
     """One accumulation round (see the module docstring).
 
@@ -166,12 +217,14 @@ def accumulate(
         commit: ``git add`` + ``git commit`` the shipped files (the models folder must lie in a
             git work tree).
         progress: show the training progress bar.
+        stages: a staged preset's stages for this round (default: all from scratch, all but
+            ``estimator`` when continuing a shipped model).
     """
     from guide.config.base import override
     from guide.config.rl import get_train_config
     from guide.eval.report import write_results
     from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
-    from guide.rl.factory import default_run_dir, make_runner
+    from guide.workflows.recipe import run_samples
 
     protocol = protocol or Protocol()
     models = Path(models_dir)
@@ -182,6 +235,7 @@ def accumulate(
 
     run_dir: Path | None = None
     history: list[dict[str, float]] = []
+    round_samples: int | None = None
     if candidate is None:
         cfg = get_train_config(preset)
         over: dict[str, Any] = {
@@ -189,27 +243,19 @@ def accumulate(
             "seed": seed,
             "runner.device": device,
             "runner.iterations": 10**9,
-            "runner.max_time_s": minutes * 60.0,
             "runner.progress": progress,
-            "runner.run_name": f"{name}-accumulate-{_dt.datetime.now(_dt.UTC):%Y%m%d-%H%M%S}",
+            "runner.run_name": f"{name}-accumulate-{_dt.datetime.now(_dt.timezone.utc):%Y%m%d-%H%M%S}",
             "runner.out": str(out),
         }
+        if tuple(cfg.stages) == ("ppo",):
+            over["runner.max_time_s"] = minutes * 60.0
         over.update(overrides or {})
         cfg = override(cfg, over)
-        runner = make_runner(cfg, default_run_dir(cfg))
-        run_dir = runner.run_dir
-        if shipped_pt.is_file():
-            log.info("resuming from the shipped %s", shipped_pt)
-            runner.load(load_checkpoint(shipped_pt, device), strict_config=False)
+        if tuple(cfg.stages) == ("ppo",):
+            candidate, history, run_dir = _train_ppo(cfg, shipped_pt, device)
         else:
-            log.info("no %s yet: training from scratch", shipped_pt)
-        start_iteration = runner.iteration
-        runner.learn()
-        runner.close()
-        history = [h for h in runner.history if h.get("iteration", 0) > start_iteration]
-        if runner.last_checkpoint is None:
-            raise RuntimeError(f"the training run {run_dir} wrote no checkpoint")
-        candidate = runner.last_checkpoint
+            candidate, history, run_dir = _train_stages(cfg, shipped_pt, device, minutes, stages)
+            round_samples = run_samples(run_dir)
     cand = load_checkpoint(candidate)
     ccfg = cand["config"]
     samples_per_it = (
@@ -217,6 +263,8 @@ def accumulate(
         * int(cand["meta"].get("num_envs", 1))
         * int(cand["meta"].get("world_size", 1))
     )
+    if round_samples is None and tuple(ccfg.get("stages", ["ppo"])) != ("ppo",):
+        round_samples = run_samples(Path(candidate).parent)  # a finished staged run
 
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=models))
     try:
@@ -243,14 +291,17 @@ def accumulate(
         files = [shipped_pt, record_path]
         lineage = list(record.get("lineage", []))
         base_samples = int(lineage[-1]["samples_total"]) if lineage else 0
-        round_samples = int(cand["iteration"]) - int(lineage[-1]["iteration"] if lineage else 0)
+        if round_samples is None:  # plain PPO resumed from the shipped iteration
+            its = int(cand["iteration"]) - int(lineage[-1]["iteration"] if lineage else 0)
+            round_samples = max(its, 0) * samples_per_it
         lineage.append(
             {
-                "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                 "git": cand.get("git_hash", ""),
                 "run_dir": str(run_dir) if run_dir else str(candidate),
                 "iteration": int(cand["iteration"]),
-                "samples_total": base_samples + max(round_samples, 0) * samples_per_it,
+                "samples_total": base_samples + round_samples,
+                "stages": list(ccfg.get("stages", ["ppo"])),
                 "minutes": None if history == [] else minutes,
                 "device": device,
                 "score": score,

@@ -5,9 +5,11 @@ of the proprioceptive history and ``goal0`` alone, so they can be learned withou
 actor or a critic, from any driver that moves the robot the way a policy would. The stage runs
 the env without depth rendering, driven by :class:`guide.envs.teachers.ExcitationDriver`
 (teacher segments at random speeds, pauses, turns in place, random twists into walls), over
-whole evaluation-length episodes; each iteration collects a ``num_steps`` chunk of every env
-and fits the proprio encoder, its GRU and the three heads on it, carrying the GRU state from
-chunk to chunk (truncated backpropagation through time). Only those modules are updated.
+whole evaluation-length episodes; each iteration restarts every env, collects ``num_steps``
+steps (60 s: one evaluation-length window, in which an episode ends 2 s after success and the
+next starts) and fits the proprio encoder, its GRU and the three heads on those sequences,
+each replayed from its episode start (backpropagation through the whole episode). Only those
+modules are updated.
 """
 
 from __future__ import annotations
@@ -79,7 +81,7 @@ class EstimatorTrainer(StageTrainer):
         self.driver = ExcitationDriver(env, self.drive_gen)
         self.obs = env.reset()
         n = env.num_envs
-        self.h = torch.zeros(n, model.cfg.prop_gru_dim, device=self.device)
+        self.h = model.estimator_state(n, self.device)
         self.last_done = torch.ones(n, dtype=torch.bool, device=self.device)
 
     def carried_state(self) -> dict[str, Any]:
@@ -92,15 +94,25 @@ class EstimatorTrainer(StageTrainer):
             setattr(self.driver, k, v)
 
     @torch.no_grad()
-    def collect(self) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, dict]:
-        """One chunk: ``(obs {key: (T, N, ...)}, done_prev (T, N), h0 (N, Hp), stats)``."""
+    def collect(self) -> tuple[dict[str, torch.Tensor], torch.Tensor, dict, dict]:
+        """One collection: ``(obs {key: (T, N, ...)}, done_prev (T, N), state0 {name: (N,
+        ...)}, stats)``.
+
+        With ``cfg.restart`` every env starts a fresh episode first (``h0`` is zero): every
+        sequence then begins at an episode start, so the replay never starts from a GRU state
+        that an older network wrote (with carried states, the estimate of position, which the
+        GRU holds for the whole episode, is decoded by weights that changed since)."""
         self.model.eval()
         t_len, n = self.cfg.num_steps, self.env.num_envs
+        if self.cfg.restart:
+            self.obs = self.env.reset()
+            self.h = self.model.estimator_state(n, self.device)
+            self.last_done = torch.ones_like(self.last_done)
         obs_seq = {
             k: torch.empty((t_len, *self.obs[k].shape), device=self.device) for k in ESTIMATOR_KEYS
         }
         done_prev = torch.empty((t_len, n), dtype=torch.bool, device=self.device)
-        h0 = self.h.clone()
+        h0 = {k: v.clone() for k, v in self.h.items()}
         err_sum: dict[str, float] = {}
         for t in range(t_len):
             for k in ESTIMATOR_KEYS:
@@ -124,9 +136,10 @@ class EstimatorTrainer(StageTrainer):
         count = 0
         for _ in range(c.num_epochs):
             perm = torch.randperm(self.env.num_envs, generator=self.batch_gen).to(self.device)
-            for ids in perm.tensor_split(c.num_mini_batches):
+            for ids in perm.tensor_split(min(c.num_mini_batches, self.env.num_envs)):
                 sub = {k: v.index_select(1, ids) for k, v in obs_seq.items()}
-                anchors, _ = self.model.estimate_sequence(sub, h0[ids], done_prev[:, ids])
+                state0 = {k: v.index_select(0, ids) for k, v in h0.items()}
+                anchors, _ = self.model.estimate_sequence(sub, state0, done_prev[:, ids])
                 terms = self.model.estimation_terms(anchors, sub)
                 loss = torch.stack(list(terms.values())).sum()
                 if not torch.isfinite(loss):

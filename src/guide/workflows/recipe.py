@@ -29,7 +29,10 @@ from guide.config.base import to_dict
 from guide.config.rl import TrainConfig
 
 __all__ = [
+    "STAGE_BUDGETS",
     "RecipeResult",
+    "run_samples",
+    "stage_budgets",
     "run_recipe",
     "stage_checkpoint_names",
     "stage_env_config",
@@ -53,6 +56,47 @@ class RecipeResult:
     """The trained actor-critic."""
 
 
+STAGE_BUDGETS = {
+    "estimator": "estimator.max_time_s",
+    "dagger": "dagger.max_time_s",
+    "ppo": "runner.max_time_s",
+}
+"""The config field holding each stage's wall-time budget."""
+
+
+def stage_budgets(cfg: TrainConfig, minutes: float) -> dict[str, float]:
+    """``cfg.stages``' budgets [s] scaled to ``minutes`` in total, keeping the preset's
+    proportions (equal shares when a stage has none)."""
+    flat = to_dict(cfg)
+    own = {}
+    for stage in cfg.stages:
+        group, key = STAGE_BUDGETS[stage].split(".")
+        own[stage] = float(flat[group][key])
+    if not all(v > 0 for v in own.values()):
+        own = {s: 1.0 for s in own}
+    total = sum(own.values())
+    return {s: minutes * 60.0 * v / total for s, v in own.items()}
+
+
+def run_samples(run_dir: str | Path) -> int:
+    """Env samples a recipe run consumed, from its stage checkpoints (supervised stages count
+    theirs; the PPO stage ``iteration x num_steps x num_envs``)."""
+    from guide.rl.checkpoint import load_checkpoint
+
+    total = 0
+    for name in ("estimator.pt", "dagger.pt", "last.pt"):
+        path = Path(run_dir) / name
+        if not path.is_file():
+            continue
+        ck = load_checkpoint(path)
+        if "stage" in ck:
+            total += int(ck.get("samples", 0))
+        else:
+            per_it = int(ck["config"]["ppo"]["num_steps"]) * int(ck["meta"].get("num_envs", 1))
+            total += int(ck["iteration"]) * per_it * int(ck["meta"].get("world_size", 1))
+    return total
+
+
 def stage_env_config(cfg: TrainConfig, stage: str):
     """The env config a stage trains in: the estimator's renders no depth and has the stage's
     episode length (an episode still ends shortly after success, as the benchmark's do, so
@@ -63,7 +107,7 @@ def stage_env_config(cfg: TrainConfig, stage: str):
         cfg.env,
         render_depth=False,
         episode_length_s=cfg.estimator.episode_length_s,
-        randomize_first_time_limit=True,
+        randomize_first_time_limit=not cfg.estimator.restart,
     )
 
 

@@ -1,0 +1,84 @@
+"""Dead-reckoning prior of the spatial anchors (``NetworkConfig.odometry_prior``).
+
+The goal and spawn anchors are functions of the base's pose in the spawn frame; a GRU has to
+learn to integrate that pose from the proprio history, and at a few million samples it does
+so poorly (docs/training.md). With the prior, the network integrates the pose itself, in its
+recurrent state, from what every proprio frame holds: the executed planar command ``a_prev``
+(``vx``, ``vy``) rotated by the heading that the gyro's yaw rate integrates, at 200 Hz. The
+goal and spawn heads then predict *corrections* to the anchors this pose gives, so the
+learned part only has to explain tracking error and drift. Nothing here is learned and
+everything is differentiable tensor algebra (it exports to ONNX).
+
+Pose ``[x, y, psi]``: the base in the spawn body frame (m, m, rad), zero at an episode start.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from guide.robot.backend import PROPRIO_SLICES
+
+_CMD = PROPRIO_SLICES["a_prev"]
+_GYRO = PROPRIO_SLICES["ang_vel_b"]
+
+
+def _wrap(a: torch.Tensor) -> torch.Tensor:
+    return torch.atan2(torch.sin(a), torch.cos(a))
+
+
+def _increments(frames: torch.Tensor, yaw0: torch.Tensor, dt: float):
+    """Yaw and planar position increments of ``frames (..., K, 46)`` from heading ``yaw0``."""
+    wz = frames[..., _GYRO][..., 2]
+    yaw = yaw0[..., None] + torch.cumsum(wz, -1) * dt  # heading after each frame
+    v = frames[..., _CMD]
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    dx = ((c * v[..., 0] - s * v[..., 1]).sum(-1)) * dt
+    dy = ((s * v[..., 0] + c * v[..., 1]).sum(-1)) * dt
+    return yaw[..., -1] - yaw0, torch.stack([dx, dy], -1)
+
+
+def integrate_step(pose: torch.Tensor, frames: torch.Tensor, fresh: torch.Tensor, dt: float):
+    """Pose ``(B, 3)`` after one policy step's frames ``(B, K, 46)``; zero where ``fresh``
+    (an episode start: its frames are the first frame repeated, not motion)."""
+    dyaw, dxy = _increments(frames, pose[:, 2], dt)
+    new = torch.cat([pose[:, :2] + dxy, (pose[:, 2] + dyaw)[:, None]], -1)
+    return torch.where(fresh[:, None] > 0.5, torch.zeros_like(new), new)
+
+
+def _segment_cumsum(x: torch.Tensor, reset: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
+    """``y_t = sum of x over [last reset <= t, t]``, plus ``init`` before the first reset.
+    x (T, B, D), reset (T, B) bool, init (B, D)."""
+    t_len = x.shape[0]
+    cs = torch.cumsum(x, 0)
+    prev = torch.cat([torch.zeros_like(cs[:1]), cs[:-1]], 0)  # sum over [0, t-1]
+    t = torch.arange(t_len, device=x.device)[:, None]
+    last = torch.cummax(torch.where(reset, t, torch.full_like(t, -1)), 0).values  # (T, B)
+    base = prev.gather(0, last.clamp(min=0)[..., None].expand_as(prev))
+    started = (last >= 0)[..., None]
+    return torch.where(started, cs - base, cs + init[None])
+
+
+def integrate_sequence(
+    pose0: torch.Tensor, frames: torch.Tensor, reset: torch.Tensor, dt: float
+) -> torch.Tensor:
+    """Poses ``(T, B, 3)`` after each step of ``frames (T, B, K, 46)``, from ``pose0 (B, 3)``,
+    restarting at zero where ``reset (T, B)`` (the replay of :func:`integrate_step`). The
+    headings are a segmented cumulative sum, then the rotated position increments are."""
+    wz = frames[..., _GYRO][..., 2]  # (T, B, K)
+    dyaw = torch.where(reset, torch.zeros_like(wz[..., 0]), wz.sum(-1) * dt)
+    yaw_end = _segment_cumsum(dyaw[..., None], reset, pose0[:, 2:])[..., 0]
+    _, dxy = _increments(frames, yaw_end - dyaw, dt)
+    dxy = torch.where(reset[..., None], torch.zeros_like(dxy), dxy)
+    xy = _segment_cumsum(dxy, reset, pose0[:, :2])
+    return torch.cat([xy, yaw_end[..., None]], -1)
+
+
+def anchors_from_pose(pose: torch.Tensor, goal0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(goal_b, spawn_b)`` ``(..., 3)`` in the current body frame, from the pose in the
+    spawn frame and the goal given at the start ``goal0`` (spawn frame)."""
+    x, y, psi = pose.unbind(-1)
+    c, s = torch.cos(psi), torch.sin(psi)
+    gx, gy = goal0[..., 0] - x, goal0[..., 1] - y
+    goal = torch.stack([c * gx + s * gy, -s * gx + c * gy, _wrap(goal0[..., 2] - psi)], -1)
+    spawn = torch.stack([-(c * x + s * y), -(-s * x + c * y), _wrap(-psi)], -1)
+    return goal, spawn
