@@ -254,10 +254,12 @@ class EnvConfig:
     """Render depth frames. False leaves ``depth`` at zeros (the far-plane value is not
     meaningful then): for stages that train only the proprio-driven estimator, about twice as
     fast per step."""
-    depth_backend: str = "extrusion"
-    """Depth renderer backend (both are Warp kernels): ``"extrusion"`` (closed-form rays against
-    the tile's vertical boxes, exact for guide terrains, fastest on CPU) or ``"warp"``
-    (``wp.mesh_query_ray`` on the merged mesh BVH)."""
+    depth_backend: str = "auto"
+    """Depth renderer and noise backend: ``"extrusion"`` (Warp: closed-form rays against the
+    tile's vertical boxes, exact for guide terrains, fastest on CPU), ``"warp"``
+    (``wp.mesh_query_ray`` on the merged mesh BVH, the reference), ``"torch"`` (pure torch,
+    no Warp: any device) or ``"auto"`` (torch on CUDA or without Warp, else extrusion;
+    ``guide.sensors.backends``)."""
 
     @property
     def step_dt(self) -> float:
@@ -292,9 +294,10 @@ class EnvConfig:
                 "EnvConfig.locomotion_backend must be 'surrogate' or 'mujoco', got "
                 f"{self.locomotion_backend!r}"
             )
-        if self.depth_backend not in ("warp", "extrusion"):
+        if self.depth_backend not in ("auto", "extrusion", "warp", "torch"):
             raise ConfigError(
-                f"EnvConfig.depth_backend must be 'warp' or 'extrusion', got {self.depth_backend!r}"
+                "EnvConfig.depth_backend must be 'auto', 'extrusion', 'warp' or 'torch', got "
+                f"{self.depth_backend!r}"
             )
         if self.episode_length_s <= 0:
             raise ConfigError(

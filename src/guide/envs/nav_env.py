@@ -140,7 +140,7 @@ class NavEnv:
     def _build(self, layouts: list[Any], grid_shape: tuple[int, int] | None) -> None:
         """(Re)build the world, its collision map, the locomotion backend and the renderer."""
         from guide.robot.surrogate import SurrogateLocomotion
-        from guide.sensors import DepthNoise, DepthRenderer
+        from guide.sensors.backends import make_depth_noise, make_renderer
 
         cfg, n, dev = self.cfg, self.num_envs, self.device
         self.world = build_world(layouts, cfg.terrain, dev, grid_shape=grid_shape)
@@ -184,12 +184,12 @@ class NavEnv:
                 f"x {cfg.locomotion.dt} s (EnvConfig.locomotion)"
             )
         self.renderer = (
-            DepthRenderer(cfg.camera, self.world, dev, backend=cfg.depth_backend)
+            make_renderer(cfg.camera, self.world, dev, cfg.depth_backend)
             if cfg.render_depth
             else None
         )
-        self.depth_noise = DepthNoise(
-            cfg.depth_noise, n, seed=self.seed + 7, device=dev, far=cfg.camera.far
+        self.depth_noise = make_depth_noise(
+            cfg.depth_noise, n, self.seed + 7, dev, cfg.camera.far, cfg.depth_backend
         )
         self._occ = self.world.occupancy
         self._explore_offsets = O.disk_offsets(cfg.explore_radius / self._map_cell, dev)

@@ -24,8 +24,9 @@ import warp as wp
 
 from guide.config.sensors import DepthNoiseConfig
 from guide.sensors._launch import launch_frames
+from guide.sensors.noise_tables import GAUSS_TABLE_BITS, STAGES, env_seeds, gaussian_table
 
-STAGES = ("gaussian", "dropout", "quantize")
+__all__ = ["GAUSS_TABLE_BITS", "STAGES", "DepthNoise", "env_seeds", "gaussian_table"]
 
 
 @wp.func
@@ -127,31 +128,6 @@ def _noise_kernel(
             if i >= q[0] and i < q[2]:
                 for j in range(q[1], q[3]):
                     out[row + j] = dropped
-
-
-GAUSS_TABLE_BITS = 16
-
-
-def gaussian_table(bits: int = GAUSS_TABLE_BITS) -> np.ndarray:
-    """``(2**bits,)`` float32 standard-normal quantiles ``Phi^-1((k + 0.5) / 2**bits)``,
-    rescaled to unit variance: a uniform random index into it is a N(0, 1) draw (tails to
-    about +-4.3 sigma at 16 bits)."""
-    u = (torch.arange(2**bits, dtype=torch.float64) + 0.5) / 2**bits
-    z = torch.special.ndtri(u)
-    return (z / z.pow(2).mean().sqrt()).to(torch.float32).numpy()
-
-
-def env_seeds(seed: int, num_envs: int) -> np.ndarray:
-    """Per-env 31-bit seeds ``(num_envs,)`` int32 derived from a run seed (SplitMix64)."""
-    mask = (1 << 64) - 1
-    z = (np.uint64(seed & mask) + np.arange(1, num_envs + 1, dtype=np.uint64) * np.uint64(
-        0x9E3779B97F4A7C15
-    ))  # fmt: skip
-    with np.errstate(over="ignore"):
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        z = z ^ (z >> np.uint64(31))
-    return (z >> np.uint64(33)).astype(np.int32)
 
 
 class DepthNoise:
