@@ -40,7 +40,7 @@ def test_standing_height_follows_from_default_pose_by_fk():
     np.testing.assert_allclose(feet[:, 2].numpy(), z, atol=1e-12)
     h = K.standing_height()
     assert h == pytest.approx(-z + lite3.FOOT_RADIUS)
-    assert 0.32 <= h <= 0.37  # DESIGN.md: base ~0.32-0.37 m in a typical standing pose
+    assert 0.32 <= h <= 0.37  # base ~0.32-0.37 m in a typical standing pose
     # feet straight under the hips (x) and out by the thigh offset (y) at HipX = 0
     np.testing.assert_allclose(feet[:, 0], lite3.HIP_OFFSETS_B[:, 0], atol=0.02)
     np.testing.assert_allclose(

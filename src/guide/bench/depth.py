@@ -6,7 +6,9 @@ call is ``DepthRenderer.render(base_pos_w, base_rot_w, tile_ids)`` of the crop r
 no preprocessing): ``rays/s = N * rays_per_frame / median call time``. ``warp`` is the general
 reference (``wp.mesh_query_ray`` on the merged mesh BVH), ``extrusion`` the fast path for
 vertical boxes on a flat floor; ``depth_extrusion_within_1cm_pct`` is the share of pixels of
-one render on which the two agree within 1 cm.
+one render on which the two agree within 1 cm. ``torch`` is the Warp-free backend
+(``guide.sensors.torch_renderer``, the CUDA default); ``depth_torch_within_1e4_pct`` its
+agreement with the reference within 0.1 mm.
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ from guide.bench.harness import DEPTH_BACKENDS, RunContext, put
 
 
 def measure(ctx: RunContext, env: Any, n: int) -> None:
-    """Fill ``depth_rays_per_s[backend][n]``, ``depth_speedup_extrusion_vs_warp[n]`` and
-    ``depth_extrusion_within_1cm_pct[n]``."""
-    from guide.sensors import DepthRenderer
+    """Fill ``depth_rays_per_s[backend][n]`` for every backend this machine runs (the Warp ones
+    need Warp), and, with the Warp reference present, ``depth_speedup_extrusion_vs_warp[n]``,
+    ``depth_extrusion_within_1cm_pct[n]`` and ``depth_torch_within_1e4_pct[n]``."""
+    from guide.sensors.backends import warp_available
+    from guide.sensors.torch_renderer import TorchBoxRenderer
 
     pos = env.base_pos_w.clone()
     rot = env.base_rot_w.clone()
@@ -28,15 +32,26 @@ def measure(ctx: RunContext, env: Any, n: int) -> None:
     seconds: dict[str, float] = {}
     frames = {}
     for backend in DEPTH_BACKENDS:
-        renderer = DepthRenderer(
-            env.cfg.camera, env.world, ctx.device, backend=backend, num_threads=threads
-        )
-        ctx.meta["depth_threads"] = renderer.num_threads
+        if backend == "torch":
+            renderer = TorchBoxRenderer(env.cfg.camera, env.world, ctx.device)
+        elif warp_available():
+            from guide.sensors.renderer import DepthRenderer
+
+            renderer = DepthRenderer(
+                env.cfg.camera, env.world, ctx.device, backend=backend, num_threads=threads
+            )
+            ctx.meta["depth_threads"] = renderer.num_threads
+        else:
+            continue
         frames[backend] = renderer.render(pos, rot, tiles)
         t = ctx.timing(lambda r=renderer: r.render(pos, rot, tiles)).median_s
         seconds[backend] = t
         put(ctx.results, "depth_rays_per_s", n, n * renderer.rays_per_frame / t, sub=backend)
         del renderer
+    if "warp" not in frames:
+        return
     put(ctx.results, "depth_speedup_extrusion_vs_warp", n, seconds["warp"] / seconds["extrusion"])
     close = (frames["extrusion"] - frames["warp"]).abs() <= 0.01
     put(ctx.results, "depth_extrusion_within_1cm_pct", n, 100.0 * float(close.float().mean()))
+    close = (frames["torch"] - frames["warp"]).abs() <= 1e-4
+    put(ctx.results, "depth_torch_within_1e4_pct", n, 100.0 * float(close.float().mean()))

@@ -48,8 +48,10 @@ def measure(ctx: RunContext, env: Any, n: int) -> None:
     if "env_steps_per_s" in ctx.results:
         timing = ctx.timing(lambda: env.step(draw()))
         put(ctx.results, "env_steps_per_s", n, n / timing.median_s)
-    if "env_steps_per_s_warp_depth" in ctx.results:
-        from guide.sensors import DepthRenderer
+    from guide.sensors.backends import warp_available
+
+    if "env_steps_per_s_warp_depth" in ctx.results and warp_available():
+        from guide.sensors.renderer import DepthRenderer
 
         own = env.renderer
         env.renderer = DepthRenderer(

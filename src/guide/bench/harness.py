@@ -42,7 +42,7 @@ log = logging.getLogger(__name__)
 SCHEMA_VERSION = 1
 """Version of the JSON layout written by :func:`save_results` (bump on incompatible changes)."""
 
-DEPTH_BACKENDS = ("warp", "extrusion")
+DEPTH_BACKENDS = ("warp", "extrusion", "torch")
 """Backends of ``depth_rays_per_s`` (the nested level of that figure)."""
 
 
@@ -77,6 +77,8 @@ FIGURES: dict[str, Figure] = {
                "extrusion caster speed-up over the Warp mesh reference"),
         Figure("depth_extrusion_within_1cm_pct", "depth", "%", "N",
                "extrusion pixels within 1 cm of the Warp reference"),
+        Figure("depth_torch_within_1e4_pct", "depth", "%", "N",
+               "torch-backend pixels within 0.1 mm of the Warp reference"),
         Figure("locomotion_substeps_per_s", "locomotion", "sub-steps/s", "N",
                "surrogate locomotion, 200 Hz sub-steps x envs", 1e6, "M/s"),
         Figure("env_steps_per_s", "env", "steps/s", "N",
@@ -276,13 +278,19 @@ def _load() -> float | None:
     return round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
 
 
+def _warp_version() -> str:
+    import warp as wp
+
+    return wp.config.version
+
+
 def machine_info(device: torch.device | str) -> dict[str, Any]:
     """The machine and software a run measured: CPU model and cores, load, versions, threads,
     and the CUDA device (name, capability, memory) when ``device`` is CUDA."""
     import numpy as np
-    import warp as wp
 
     import guide
+    from guide.sensors.backends import warp_available
 
     dev = torch.device(device)
     try:
@@ -297,7 +305,7 @@ def machine_info(device: torch.device | str) -> dict[str, Any]:
         "platform": platform.platform(),
         "python": platform.python_version(),
         "torch": torch.__version__,
-        "warp": wp.config.version,
+        "warp": _warp_version() if warp_available() else None,
         "numpy": np.__version__,
         "guide": guide.__version__,
         "torch_threads": torch.get_num_threads(),

@@ -31,7 +31,7 @@ BASELINE_ROWS = {
     "explorer": "Explorer (depth mapping + planning, true pose)",
 }
 
-#: Keys of each setting's entry in the JSON (DESIGN.md) - absent metrics are null.
+#: Keys of each setting's entry in the JSON (docs/architecture.md) - absent metrics are null.
 JSON_KEYS = ("sr", "at_s", "cr", "mte_target_m", "mte_spawn_m", "mte_velocity_mps", "fd_m",
              "episodes", "layouts")  # fmt: skip
 
@@ -157,7 +157,7 @@ def write_results(
     markdown_path: str | Path | None = None,
     extra: dict[str, Any] | None = None,
 ) -> str:
-    """Write ``{row: {setting: metrics}}`` as JSON (per row and setting the DESIGN.md keys plus
+    """Write ``{row: {setting: metrics}}`` as JSON (per row and setting the keys of docs/architecture.md plus
     ``sr_ci``, ``wall_s``) and as markdown tables; returns the markdown."""
     md = "\n\n".join(
         [
@@ -171,7 +171,7 @@ def write_results(
             row: {s: {k: m.get(k) for k in (*JSON_KEYS, "sr_ci", "wall_s")} for s, m in per.items()}
             for row, per in results.items()
         }
-        if len(results) == 1:  # a single policy: the settings at the top level (DESIGN.md)
+        if len(results) == 1:  # a single policy: the settings at the top level
             payload = {**next(iter(payload.values())), "policy": next(iter(results))}
         if extra:
             payload["meta"] = extra

@@ -7,7 +7,7 @@ ranges, so the networks see O(1) values. The constants are buffers (not learned,
 state dict), identical in rollouts, updates and the exported ONNX graph.
 
 Layouts: the 46-dim proprio frame of :data:`guide.robot.backend.PROPRIO_SLICES`; ``goal0`` and
-the goal / spawn anchors ``[x, y, yaw]``; ``critic_vec`` in the order DESIGN.md fixes
+the goal / spawn anchors ``[x, y, yaw]``; ``critic_vec`` in the order docs/architecture.md fixes
 (``p_t 46, lin_vel_b 3, reachable 1, goal_b 3, spawn_b 3, a_max 3, da_max 3, contacts 4``).
 """
 
@@ -31,7 +31,7 @@ FRAME_SCALES = {
 }
 #: Scale of a planar pose ``[x, y, yaw]`` in the body frame [1/m, 1/m, 1/rad].
 POSE_SCALE = (0.2, 0.2, 1.0)
-#: Scales of the critic vector's fields after ``p_t`` (DESIGN.md order).
+#: Scales of the critic vector's fields after ``p_t`` (docs/architecture.md order).
 CRITIC_TAIL = (
     ("lin_vel_b", 3, 1.0),
     ("reachable", 1, 1.0),
@@ -63,7 +63,7 @@ class InputScaling(nn.Module):
 
     Args:
         frame_dim: proprio frame width (46; anything else leaves frames unscaled).
-        critic_dim: critic vector width (66 = DESIGN.md's layout; anything else scales only
+        critic_dim: critic vector width (66 = the layout of docs/architecture.md; anything else scales only
             its leading proprio frame when it has one).
         enabled: False makes every map the identity (``NetworkConfig.input_scaling``).
         time_max_s: clamp of the episode-time input of the actor's frames [s]; 0 = none

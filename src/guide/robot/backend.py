@@ -32,7 +32,7 @@ PROPRIO_FIELDS: tuple[tuple[str, int], ...] = (
     ("dq", 12),
     ("q_target_prev", 12),
 )
-"""(name, width) of each block of a proprio frame, in order (DESIGN.md / paper Appendix A):
+"""(name, width) of each block of a proprio frame, in order (docs/architecture.md / paper Appendix A):
 episode time [s]; executed command [vx, vy, wz] (m/s, m/s, rad/s); IMU angular velocity, body
 frame [rad/s]; projected gravity, body frame (unit vector); joint positions [rad]; joint
 velocities [rad/s]; joint position targets of the previous low-level control step [rad]."""

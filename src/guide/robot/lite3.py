@@ -1,4 +1,4 @@
-"""DeepRobotics Lite3 constants (from the published URDF, see DESIGN.md "Robot and locomotion").
+"""DeepRobotics Lite3 constants (from the published URDF numbers; docs/calibration.md compares the model with them).
 
 Body frame: x forward, y left, z up, origin at the torso centre (hip joints lie at z = 0).
 Legs in the order FL, FR, HL, HR; joints per leg (HipX, HipY, Knee). Joint axes: HipX about

@@ -1,5 +1,5 @@
 <!--
-  DeepRobotics Lite3, written from the published URDF numbers collected in DESIGN.md
+  DeepRobotics Lite3, written from the published URDF numbers (src/guide/robot/lite3.py)
   (masses, joint placements, axes, limits, foot sphere radius); inertias are approximated from
   the link sizes (box / capsule / cylinder formulas). Collision shapes are primitives only.
 
