@@ -202,7 +202,10 @@ class DaggerConfig:
     beta_end: float = 0.0
     """... decayed linearly to this ..."""
     beta_iterations: int = 150
-    """... over this many iterations."""
+    """... over this many iterations ..."""
+    beta_time_fraction: float = 0.0
+    """... or, when > 0 and the stage has a time budget, over this fraction of it (a schedule
+    that fits any budget: the demo's minutes as well as hours)."""
     student_noise: float = 0.1
     """Std of Gaussian noise added to the student's executed action [m/s, rad/s]."""
     buffer_rollouts: int = 32

@@ -86,7 +86,10 @@ class DaggerTrainer(StageTrainer):
     def beta(self) -> float:
         """Teacher-execution probability of the current iteration."""
         c = self.cfg
-        frac = min(1.0, self.iteration / max(1, c.beta_iterations))
+        if c.beta_time_fraction > 0 and self.max_time_s > 0:
+            frac = min(1.0, self.elapsed_s / (c.beta_time_fraction * self.max_time_s))
+        else:
+            frac = min(1.0, self.iteration / max(1, c.beta_iterations))
         return c.beta_start + (c.beta_end - c.beta_start) * frac
 
     def carried_state(self) -> dict[str, Any]:
