@@ -19,6 +19,9 @@ from typing import Any
 import torch
 from torch import nn
 
+from guide.config.base import to_dict
+from guide.config.rl import TrainConfig
+
 __all__ = [
     "FORMAT_VERSION",
     "CheckpointError",
@@ -140,18 +143,24 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
     return ckpt
 
 
-def config_diff(a: Any, b: Any, prefix: str = "") -> list[str]:
-    """Dotted paths where two nested config dicts differ, as ``"path: a != b"`` lines."""
+def config_diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:
+    """Dotted paths where two nested config dicts differ, as ``"path: a != b"`` lines.
+
+    A field missing in ``a`` (the checkpoint predates it) is no difference where ``b`` holds
+    the field's value in ``defaults``: fields are added with defaults that keep the old
+    behaviour."""
     if isinstance(a, Mapping) and isinstance(b, Mapping):
         out: list[str] = []
+        dflt = defaults if isinstance(defaults, Mapping) else {}
         for key in sorted(set(a) | set(b), key=str):
             p = f"{prefix}.{key}" if prefix else str(key)
             if key not in a:
-                out.append(f"{p}: missing in checkpoint")
+                if key not in dflt or config_diff(dflt[key], b[key]):
+                    out.append(f"{p}: missing in checkpoint")
             elif key not in b:
                 out.append(f"{p}: only in checkpoint")
             else:
-                out.extend(config_diff(a[key], b[key], p))
+                out.extend(config_diff(a[key], b[key], p, dflt.get(key)))
         return out
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         if len(a) == len(b) and all(not config_diff(x, y) for x, y in zip(a, b)):
@@ -161,13 +170,19 @@ def config_diff(a: Any, b: Any, prefix: str = "") -> list[str]:
 
 
 def check_config(
-    saved: Mapping[str, Any], current: Mapping[str, Any], ignore: tuple[str, ...] = ("runner",)
+    saved: Mapping[str, Any],
+    current: Mapping[str, Any],
+    ignore: tuple[str, ...] = ("runner",),
+    defaults: Mapping[str, Any] | None = None,
 ) -> None:
     """Raise CheckpointError listing every field (outside ``ignore``) where the checkpoint's
-    config differs from this run's."""
+    config differs from this run's (``defaults``: see :func:`config_diff`; by default the
+    ``TrainConfig`` defaults)."""
+    if defaults is None:
+        defaults = to_dict(TrainConfig())
     a = {k: v for k, v in saved.items() if k not in ignore}
     b = {k: v for k, v in current.items() if k not in ignore}
-    diff = config_diff(a, b)
+    diff = config_diff(a, b, defaults=defaults)
     if diff:
         raise CheckpointError(
             "checkpoint was trained with another config; differing fields:\n  " + "\n  ".join(diff)
