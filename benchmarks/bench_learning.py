@@ -122,11 +122,27 @@ def plot(curves: dict[str, list[dict]], settings: list[str], path: Path) -> Path
     return path
 
 
+_LEGACY = {"sr": "eval_sr", "cr": "eval_cr", "mte_target_m": "eval_mte_target_m",
+           "mte_spawn_m": "eval_mte_spawn_m", "mte_velocity_mps": "eval_mte_velocity_mps"}  # fmt: skip
+
+
+def _upgrade(data: dict) -> dict:
+    """A curve in this benchmark's format; files of its first version (one plain-PPO stage,
+    cluttered-easy only, flat ``eval_*`` keys) are converted."""
+    if "settings" in data:
+        return data
+    rows = [{"stage": "ppo", "train_min": r["train_min"], "samples": r["samples"],
+             "eval": {"cluttered-easy": {k: r.get(v) for k, v in _LEGACY.items()}}}
+            for r in data["curve"]]  # fmt: skip
+    return {**data, "label": data.get("label", f"{data['preset']} (plain PPO)"),
+            "settings": ["cluttered-easy"], "curve": rows}  # fmt: skip
+
+
 def compare(paths: list[str], out: Path) -> None:
     """One figure of several benchmark runs (their ``learning_curve.json``)."""
     curves, settings = {}, []
     for p in paths:
-        data = json.loads(Path(p).read_text())
+        data = _upgrade(json.loads(Path(p).read_text()))
         curves[data.get("label", data["preset"])] = data["curve"]
         settings = settings or data["settings"]
     plot(curves, settings, out)
