@@ -33,19 +33,11 @@ from torch.utils import flop_counter
 from torch.utils.flop_counter import FlopCounterMode
 
 from guide.config.networks import NETWORK_PRESETS
+from guide.contracts import observation_shapes
 from guide.networks import GuideActorCritic, parameter_table
 
-SHAPES = {
-    "prop_low": (10, 46),
-    "prop_high": (20, 46),
-    "depth": (8, 30, 43),
-    "goal0": (3,),
-    "critic_vec": (45,),
-    "critic_maps": (2, 60, 60),
-    "vel_b": (3,),
-    "goal_b": (3,),
-    "spawn_b": (3,),
-}
+SHAPES = observation_shapes()
+"""The default env's observation shapes (``guide.contracts``)."""
 T_ROLLOUT = 36
 
 

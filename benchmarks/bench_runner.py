@@ -33,18 +33,13 @@ import torch
 
 from guide.config.networks import NETWORK_PRESETS
 from guide.config.rl import TrainConfig
+from guide.contracts import observation_shapes
 from guide.deploy.export import export_onnx
 from guide.deploy.runner import GuidePolicyRunner
 from guide.networks import GuideActorCritic
 
-OBS_SHAPES = {
-    "prop_low": (10, 46),
-    "prop_high": (20, 46),
-    "depth": (8, 30, 43),
-    "goal0": (3,),
-    "critic_vec": (66,),
-    "critic_maps": (2, 60, 60),
-}
+OBS_SHAPES = observation_shapes()
+"""The default env's observation shapes (``guide.contracts``)."""
 
 
 def _stats(ms: list[float]) -> dict[str, float]:

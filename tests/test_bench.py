@@ -199,14 +199,11 @@ def test_reencode_wrapper_routes_to_the_reference_path():
 
     from guide.bench.actor import synthetic_obs
     from guide.bench.update import ReencodeDepth
+    from guide.contracts import observation_shapes
     from guide.rl.factory import build_model
 
     cfg = get_train_config("smoke")
-    shapes = {
-        "prop_low": (10, 46), "prop_high": (20, 46), "depth": (8, 30, 43), "goal0": (3,),
-        "critic_vec": (66,), "critic_maps": (2, 60, 60), "vel_b": (3,), "goal_b": (3,),
-        "spawn_b": (3,),
-    }  # fmt: skip
+    shapes = observation_shapes(cfg.env)
     torch.manual_seed(0)
     model = build_model(cfg, shapes, ("sparse", "dense"))
     wrapped = ReencodeDepth(model)

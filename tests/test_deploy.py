@@ -11,42 +11,19 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import OBS_SHAPES
+from conftest import TINY_NETWORK as TINY
 from guide.config.base import ConfigError, from_dict
 from guide.config.deploy import ExportConfig, PolicyRunnerConfig
 from guide.config.env import CommandFilterConfig
-from guide.config.networks import NetworkConfig
 from guide.config.rl import TrainConfig
 from guide.config.sensors import CameraConfig
+from guide.contracts import ACTOR_KEYS, PROPRIO_DIM, PROPRIO_SLICES
 from guide.deploy import metadata as md
 from guide.deploy.export import export_onnx
 from guide.deploy.runner import GuidePolicyRunner
 from guide.networks import GuideActorCritic
-from guide.robot.backend import PROPRIO_SLICES
 from guide.robot.command import filter_command
-
-OBS_SHAPES = {
-    "prop_low": (10, 46),
-    "prop_high": (20, 46),
-    "depth": (8, 30, 43),
-    "goal0": (3,),
-    "critic_vec": (24,),
-    "critic_maps": (2, 60, 60),
-}
-TINY = NetworkConfig(
-    prop_dim=32,
-    prop_heads=2,
-    prop_gru_dim=32,
-    anchor_hidden=(32,),
-    depth_channels=(8, 16, 16),
-    depth_dim=32,
-    depth_heads=2,
-    spatial_gru_dim=32,
-    actor_hidden=(64, 64),
-    critic_hidden=(32,),
-    critic_vec_dim=16,
-    map_channels=(4, 8, 8),
-    map_dim=16,
-)
 
 
 def train_cfg(variant: str = "full") -> TrainConfig:
@@ -77,7 +54,7 @@ def exported(tmp_path_factory):
 
 def frames_for(rng: np.random.Generator, k: int, t0: float = 0.0) -> np.ndarray:
     """``(k, 46)`` plausible proprio frames (t_ep increasing by 5 ms)."""
-    f = rng.normal(0.0, 0.5, size=(k, 46)).astype(np.float32)
+    f = rng.normal(0.0, 0.5, size=(k, PROPRIO_DIM)).astype(np.float32)
     f[:, 0] = t0 + 0.005 * np.arange(1, k + 1)
     return f
 
@@ -88,11 +65,13 @@ def depth_for(rng: np.random.Generator, cam: CameraConfig, k: int = 1) -> np.nda
 
 # --------------------------------------------------------------------------- export / parity
 def _obs_from(rng: np.random.Generator, batch: int) -> dict[str, torch.Tensor]:
-    low = torch.as_tensor(rng.normal(size=(batch, 10, 46)), dtype=torch.float32)
-    high = torch.as_tensor(rng.normal(size=(batch, 20, 46)), dtype=torch.float32)
+    """The actor inputs (``ACTOR_KEYS``) of ``batch`` envs within the env's value ranges."""
+    s = {k: (batch, *OBS_SHAPES[k]) for k in ACTOR_KEYS}
+    low = torch.as_tensor(rng.normal(size=s["prop_low"]), dtype=torch.float32)
+    high = torch.as_tensor(rng.normal(size=s["prop_high"]), dtype=torch.float32)
     high[:, -1] = low[:, -1]
-    depth = torch.as_tensor(rng.uniform(-0.5, 0.5, size=(batch, 8, 30, 43)), dtype=torch.float32)
-    goal0 = torch.as_tensor(rng.normal(0, 3, size=(batch, 3)), dtype=torch.float32)
+    depth = torch.as_tensor(rng.uniform(-0.5, 0.5, size=s["depth"]), dtype=torch.float32)
+    goal0 = torch.as_tensor(rng.normal(0, 3, size=s["goal0"]), dtype=torch.float32)
     return {"prop_low": low, "prop_high": high, "depth": depth, "goal0": goal0}
 
 

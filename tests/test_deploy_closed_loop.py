@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import TINY_NETWORK as TINY
 from guide.config.rl import TrainConfig
 from guide.deploy.closed_loop import run_closed_loop
 from guide.deploy.export import export_onnx
 from guide.envs import make_env
 from guide.networks import GuideActorCritic
-from test_deploy import TINY  # the deploy tests' tiny network
 
 NO_DEPTH_NOISE = {
     "depth_noise.gaussian": False,

@@ -7,39 +7,14 @@ import dataclasses
 import pytest
 import torch
 
+from conftest import OBS_SHAPES as SHAPES
+from conftest import TINY_NETWORK as TINY
+from conftest import random_obs
 from guide.config.base import ConfigError
 from guide.config.networks import NETWORK_PRESETS, VARIANTS, NetworkConfig
 from guide.networks import GuideActorCritic, parameter_counts, parameter_table
 from guide.networks.sequence import depth_window_index, fragment_layout, gru_scan_with_resets
 
-# a tiny config keeps every test fast; structure is identical to the presets
-TINY = dataclasses.replace(
-    NETWORK_PRESETS["small"],
-    prop_dim=16,
-    prop_heads=2,
-    prop_gru_dim=24,
-    anchor_hidden=(16,),
-    depth_channels=(4, 8, 8),
-    depth_dim=16,
-    depth_heads=2,
-    spatial_gru_dim=20,
-    actor_hidden=(32,),
-    critic_hidden=(32,),
-    critic_vec_dim=16,
-    map_channels=(4, 8, 8),
-    map_dim=16,
-)
-SHAPES = {
-    "prop_low": (10, 46),
-    "prop_high": (20, 46),
-    "depth": (8, 30, 43),
-    "goal0": (3,),
-    "critic_vec": (45,),
-    "critic_maps": (2, 60, 60),
-    "vel_b": (3,),
-    "goal_b": (3,),
-    "spawn_b": (3,),
-}
 GROUPS = ("sparse", "dense")
 
 
@@ -48,15 +23,11 @@ def make(variant: str = "full", cfg: NetworkConfig = TINY, seed: int = 0) -> Gui
     return GuideActorCritic(cfg, variant, SHAPES, GROUPS)
 
 
-def random_obs(b: int, gen: torch.Generator) -> dict[str, torch.Tensor]:
-    return {k: torch.randn(b, *s, generator=gen) for k, s in SHAPES.items()}
-
-
 def rollout_data(t_len: int, b: int, done_prev: torch.Tensor, seed: int = 0):
     """(T, B) observations whose depth histories follow the env contract: each step shifts in one
     new frame; after a reset (``done_prev[t]``) the window is the new first frame repeated."""
     gen = torch.Generator().manual_seed(seed)
-    obs = {k: torch.randn(t_len, b, *s, generator=gen) for k, s in SHAPES.items()}
+    obs = random_obs((t_len, b), gen)
     newest = torch.rand(t_len, b, 30, 43, generator=gen) - 0.5
     depth = torch.empty(t_len, b, 8, 30, 43)
     for t in range(t_len):

@@ -7,9 +7,10 @@ import math
 
 import torch
 
+from conftest import OBS_SHAPES
 from guide.config.networks import NETWORK_PRESETS
+from guide.contracts import PROPRIO_DIM, PROPRIO_SLICES
 from guide.networks import GuideActorCritic, odometry
-from guide.robot.backend import PROPRIO_DIM, PROPRIO_SLICES
 
 
 def _frames(t, b, k=20, seed=0):
@@ -62,10 +63,8 @@ def _model():
                               prop_gru_dim=16, depth_dim=16, spatial_gru_dim=16,
                               actor_hidden=(16,), critic_hidden=(16,), map_dim=16,
                               critic_vec_dim=16)  # fmt: skip
-    shapes = {"prop_low": (10, 46), "prop_high": (20, 46), "depth": (8, 30, 43), "goal0": (3,),
-              "critic_vec": (66,), "critic_maps": (2, 60, 60)}  # fmt: skip
     torch.manual_seed(0)
-    return GuideActorCritic(cfg, "full", shapes).eval()
+    return GuideActorCritic(cfg, "full", OBS_SHAPES).eval()
 
 
 def test_model_with_the_prior_acts_and_replays_alike(tmp_path):

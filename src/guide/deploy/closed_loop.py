@@ -28,10 +28,8 @@ import numpy as np
 import torch
 
 from guide.config.deploy import PolicyRunnerConfig
+from guide.contracts import HISTORY_KEYS
 from guide.deploy.runner import GuidePolicyRunner
-
-OBS_KEYS = ("prop_low", "prop_high", "depth")
-"""Observation groups compared between the runner's buffers and the env."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,7 +116,7 @@ def run_closed_loop(
     runner.reset(_np(obs["goal0"][0]))
     runner.push_proprio(_np(obs["prop_high"][0, -1]))
     acts: list[np.ndarray] = []
-    obs_diff = dict.fromkeys(OBS_KEYS, 0.0)
+    obs_diff = dict.fromkeys(HISTORY_KEYS, 0.0)
     cmd_diff = 0.0
     halted_at: int | None = None
     faults = 0
@@ -126,7 +124,7 @@ def run_closed_loop(
         res = runner.step(raw_depth(env))
         faults += int(not res.ok)
         mine = runner.observation()
-        for k in OBS_KEYS:
+        for k in HISTORY_KEYS:
             obs_diff[k] = max(obs_diff[k], float(np.abs(mine[k] - _np(obs[k])).max()))
         acts.append(res.raw.copy())
         obs, _, term, trunc, _ = env.step(torch.as_tensor(res.raw)[None])

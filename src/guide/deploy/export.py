@@ -7,9 +7,10 @@ anchor heads, GRUs and the actor head, deterministic mean action) with
 Graph signature (``B`` = batch, a dynamic axis; the runner uses ``B = 1``), names as the
 networks' ``ActorExport`` gives them:
 
-- inputs, in this order: ``prop_low (B, 10, 46)``, ``prop_high (B, 20, 46)``,
-  ``depth (B, 8, 30, 43)`` normalized to [-0.5, 0.5], ``goal0 (B, 3)`` = ``[x, y, yaw]`` of
-  the target in the spawn body frame (m, m, rad), then the recurrent state tensors
+- inputs, in this order (``guide.contracts.ACTOR_KEYS``, then the state): ``prop_low (B, 10,
+  46)``, ``prop_high (B, 20, 46)``, ``depth (B, 8, 30, 43)`` normalized to [-0.5, 0.5],
+  ``goal0 (B, 3)`` = ``[x, y, yaw]`` of the target in the spawn body frame (m, m, rad), then
+  the recurrent state tensors
   (``h_prop (B, Hp)``, ``h_spatial (B, Hs)``, ``depth_feat (B, 8, Dd)``, ``fresh (B,)``);
 - outputs, in this order: ``action_mean (B, 3)`` raw twist ``[vx, vy, wz]`` (m/s, m/s, rad/s,
   body frame, before the command filter), the variant's anchor estimates — ``vel (B, 3)`` body
@@ -45,18 +46,17 @@ import torch
 import guide
 from guide.config.base import ConfigError, to_dict
 from guide.config.deploy import ExportConfig, PolicyRunnerConfig
+from guide.contracts import (
+    ACTION_NAMES,
+    ACTION_UNITS,
+    ACTOR_KEYS,
+    ANCHOR_NAMES,
+    ORACLE_KEYS,
+    PROPRIO_SLICES,
+)
 from guide.deploy import metadata as md
 
 log = logging.getLogger(__name__)
-
-ACTOR_INPUTS = ("prop_low", "prop_high", "depth", "goal0")
-"""Observation inputs of the graph, in call order."""
-
-ANCHORS = ("vel", "goal", "spawn")
-"""Anchor outputs a variant may have, in graph order."""
-
-ORACLE_INPUTS = ("goal_b", "spawn_b")
-"""Actor inputs of the ``gt-train`` oracle: ground truth a robot does not have."""
 
 ANCHOR_DOC = {
     "vel": "body linear velocity estimate [vx, vy, vz] (m/s)",
@@ -152,7 +152,6 @@ def _camera_config(env_cfg: Any) -> Any:
 
 def _proprio_layout() -> dict[str, Any]:
     """Frame slices {name: [start, stop]} and the joint order of the 46-dim proprio frame."""
-    from guide.robot.backend import PROPRIO_SLICES
     from guide.robot.lite3 import JOINT_NAMES
 
     slices = {name: [int(sl.start), int(sl.stop)] for name, sl in PROPRIO_SLICES.items()}
@@ -185,28 +184,27 @@ def graph_spec(model: Any, actor: torch.nn.Module) -> GraphSpec:
     """
     in_names = tuple(actor.input_names)
     out_names = tuple(actor.output_names)
-    oracle = [n for n in in_names if n in ORACLE_INPUTS]
+    oracle = [n for n in in_names if n in ORACLE_KEYS]
     if oracle:
         raise ConfigError(
             f"variant {getattr(model, 'variant', '?')!r} takes ground truth {oracle} as actor "
             "input and cannot run on a robot; export a non-oracle variant"
         )
-    if in_names[:4] != ACTOR_INPUTS:
-        raise ValueError(f"actor inputs must start with {ACTOR_INPUTS}, got {in_names}")
+    n_obs = len(ACTOR_KEYS)
+    if in_names[:n_obs] != ACTOR_KEYS:
+        raise ValueError(f"actor inputs must start with {ACTOR_KEYS}, got {in_names}")
     anchors = tuple(getattr(actor, "anchor_names", ()))
-    if any(a not in ANCHORS for a in anchors) or out_names[: 1 + len(anchors)] != (
+    if any(a not in ANCHOR_NAMES for a in anchors) or out_names[: 1 + len(anchors)] != (
         "action_mean",
         *anchors,
     ):
         raise ValueError(f"actor outputs must be action_mean, anchors {anchors}, got {out_names}")
-    state_in = in_names[4:]
+    state_in = in_names[n_obs:]
     state_out = out_names[1 + len(anchors) :]
     if len(state_in) != len(state_out):
         raise ValueError(f"state inputs {state_in} and outputs {state_out} do not pair up")
     example = actor.example_inputs(1)
-    obs_shapes = {
-        k: tuple(int(x) for x in example[i].shape[1:]) for i, k in enumerate(ACTOR_INPUTS)
-    }
+    obs_shapes = {k: tuple(int(x) for x in example[i].shape[1:]) for i, k in enumerate(ACTOR_KEYS)}
     s1 = model.initial_state(1, torch.device("cpu"))
     s2 = model.initial_state(2, torch.device("cpu"))
     if set(s1) != set(state_in):
@@ -249,7 +247,7 @@ def build_metadata(
     n_high = int(spec.obs_shapes["prop_high"][0])
     proprio_dt = float(getattr(getattr(env_cfg, "locomotion", None), "dt", 0.005))
     depth_hw = [int(spec.obs_shapes["depth"][-2]), int(spec.obs_shapes["depth"][-1])]
-    shape_of = {k: [1, *spec.obs_shapes[k]] for k in ACTOR_INPUTS}
+    shape_of = {k: [1, *spec.obs_shapes[k]] for k in ACTOR_KEYS}
     meta: dict[str, Any] = {
         "format": md.FORMAT,
         "guide_version": guide.__version__,
@@ -257,13 +255,13 @@ def build_metadata(
         "git_dirty": dirty,
         "variant": variant,
         "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "inputs": [{"name": k, "shape": shape_of[k]} for k in ACTOR_INPUTS]
+        "inputs": [{"name": k, "shape": shape_of[k]} for k in ACTOR_KEYS]
         + [{"name": e["input"], "shape": e["shape"]} for e in spec.state],
         "outputs": [{"name": k, "shape": [1, 3]} for k in ("action_mean", *spec.anchors)]
         + [{"name": e["output"], "shape": e["shape"]} for e in spec.state],
         "state": [dict(e) for e in spec.state],
         "observation": {
-            "order": list(ACTOR_INPUTS),
+            "order": list(ACTOR_KEYS),
             "proprio_dim": int(spec.obs_shapes["prop_low"][-1]),
             "proprio_slices": layout["proprio_slices"],
             "joint_order": layout["joint_order"],
@@ -296,7 +294,7 @@ def build_metadata(
             "invalid_pixels": "<= 0 (no data) read as far, like the simulated dropout",
         },
         "command_filter": command_filter_params(env_cfg),
-        "action": {"names": ["vx", "vy", "wz"], "units": ["m/s", "m/s", "rad/s"], "frame": "body"},
+        "action": {"names": list(ACTION_NAMES), "units": list(ACTION_UNITS), "frame": "body"},
         "anchors": {"names": list(spec.anchors), **{k: ANCHOR_DOC[k] for k in spec.anchors}},
         "halt_radius": PolicyRunnerConfig().halt_radius,
         "network": to_dict(cfg.network) if hasattr(cfg, "network") else {},
@@ -353,7 +351,7 @@ def parity_check(
                 st_o = [s.numpy().copy() for s in init]
             obs = _random_obs(gen, spec.obs_shapes, 1)
             ref = [x.numpy() for x in actor(*obs, *st_t)]
-            feed = {k: v.numpy() for k, v in zip(ACTOR_INPUTS, obs)}
+            feed = {k: v.numpy() for k, v in zip(ACTOR_KEYS, obs)}
             feed.update({e["input"]: s for e, s in zip(spec.state, st_o)})
             got = sess.run(list(spec.outputs), feed)
             for r, g in zip(ref, got):
@@ -413,7 +411,7 @@ def export_onnx(
             torch.tensor(e["init"], dtype=torch.float32) for e in spec.state
         ]
         dyn: dict[str, dict[int, str]] = {
-            k: {0: "batch"} for k in (*ACTOR_INPUTS, "action_mean", *spec.anchors)
+            k: {0: "batch"} for k in (*ACTOR_KEYS, "action_mean", *spec.anchors)
         }
         for e in spec.state:
             dyn[e["input"]] = {int(e["batch_dim"]): "batch"}

@@ -20,8 +20,8 @@ also copied to their own ``guide.*`` keys so tools such as Netron show them). Th
 - ``halt_radius`` (m), ``network`` (the ``NetworkConfig`` as a dict), ``parity`` (the export
   self-check: max |onnx - torch| and the tolerance).
 
-This module needs only ``json`` and, to write or read from a file, ``onnx``; the runner reads
-the same document through onnxruntime without it.
+This module needs only ``json`` (and ``guide.contracts``) and, to write or read from a file,
+``onnx``; the runner reads the same document through onnxruntime without it.
 """
 
 from __future__ import annotations
@@ -30,6 +30,8 @@ import json
 import os
 from collections.abc import Mapping
 from typing import Any
+
+from guide.contracts import HISTORY_KEYS
 
 METADATA_KEY = "guide"
 """``metadata_props`` key holding the JSON document."""
@@ -78,7 +80,7 @@ def validate_metadata(meta: Mapping[str, Any]) -> dict[str, Any]:
     if meta["format"] != FORMAT:
         raise ValueError(f"policy metadata format {meta['format']!r} is not supported ({FORMAT!r})")
     hist = meta["history"]
-    for k in ("prop_low", "prop_high", "depth"):
+    for k in HISTORY_KEYS:
         if not isinstance(hist.get(k), int) or hist[k] < 1:
             raise ValueError(f"metadata history.{k} must be a positive int, got {hist.get(k)!r}")
     cf = meta["command_filter"]

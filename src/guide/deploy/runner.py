@@ -84,8 +84,12 @@ import onnxruntime as ort
 
 from guide.config.base import from_dict
 from guide.config.deploy import PolicyRunnerConfig
+from guide.contracts import ACTOR_KEYS, PROPRIO_SLICES
 from guide.deploy import metadata as md
-from guide.deploy._shared import load_function
+
+# the env's own functions: their packages import lazily, so neither pulls in torch
+from guide.robot.command import filter_command
+from guide.sensors.preprocess import preprocess_depth, raw_scale
 
 log = logging.getLogger(__name__)
 
@@ -97,12 +101,6 @@ FAULTS = (
     "nonfinite_output",
 )
 """Fault names a :class:`RunnerOutput` can carry (each means: zero twist was commanded)."""
-
-PREPROCESS_MODULE = "guide.sensors.preprocess"
-"""Module defining the shared ``preprocess_depth``."""
-
-FILTER_MODULE = "guide.robot.command"
-"""Module defining the shared ``filter_command``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,9 +178,6 @@ class GuidePolicyRunner:
         )
         meta = self.metadata
         self.camera = _camera_from_meta(meta)
-        self._preprocess = load_function(PREPROCESS_MODULE, "preprocess_depth")
-        self._raw_scale = load_function(PREPROCESS_MODULE, "raw_scale")
-        self._filter = load_function(FILTER_MODULE, "filter_command")
 
         hist = meta["history"]
         self.n_low, self.n_high, self.n_depth = hist["prop_low"], hist["prop_high"], hist["depth"]
@@ -190,7 +185,7 @@ class GuidePolicyRunner:
         self.proprio_dt = float(meta["timing"]["proprio_dt"])
         self.control_dt = float(meta["timing"]["control_dt"])
         slices = meta["observation"]["proprio_slices"]
-        need = {"t_ep", "a_prev", "ang_vel_b", "gravity_b", "q", "dq", "q_target_prev"}
+        need = set(PROPRIO_SLICES)
         if set(slices) != need:
             raise ValueError(f"metadata proprio_slices {sorted(slices)} differ from {sorted(need)}")
         self.depth_hw = (int(meta["depth_output"][0]), int(meta["depth_output"][1]))
@@ -227,7 +222,7 @@ class GuidePolicyRunner:
                 f"graph outputs {self._out_names} do not match the metadata ({expected})"
             )
         in_names = [i.name for i in self._sess.get_inputs()]
-        expected_in = ["prop_low", "prop_high", "depth", "goal0", *self._init_state]
+        expected_in = [*ACTOR_KEYS, *self._init_state]
         if in_names != expected_in:
             raise ValueError(f"graph inputs {in_names} do not match the metadata ({expected_in})")
         self._n_head = 1 + len(self.anchor_names)
@@ -395,11 +390,11 @@ class GuidePolicyRunner:
             raise ValueError(f"depth frame must be 2-D (H, W) in metres, got shape {d.shape}")
         if not np.issubdtype(d.dtype, np.number) or np.issubdtype(d.dtype, np.complexfloating):
             raise ValueError(f"depth frame must be real numbers in metres, got dtype {d.dtype}")
-        self._raw_scale(d.shape, self.camera)  # ValueError listing the accepted shapes
+        raw_scale(d.shape, self.camera)  # ValueError listing the accepted shapes
         return d.astype(np.float32, copy=False)
 
     def _preprocess_checked(self, d: np.ndarray) -> np.ndarray:
-        out = np.asarray(self._preprocess(d[None], self.camera, noise=None), dtype=np.float32)
+        out = np.asarray(preprocess_depth(d[None], self.camera, noise=None), dtype=np.float32)
         if out.shape != (1, *self.depth_hw):
             raise ValueError(
                 f"preprocess_depth returned {out.shape}, expected (1, {self.depth_hw[0]}, "
@@ -485,7 +480,7 @@ class GuidePolicyRunner:
             cmd = np.zeros(3, np.float32)
         else:
             cmd = np.asarray(
-                self._filter(raw, self._prev_cmd, self.alpha, self.da_max, self.a_max),
+                filter_command(raw, self._prev_cmd, self.alpha, self.da_max, self.a_max),
                 dtype=np.float32,
             )
         self._prev_cmd = cmd

@@ -28,13 +28,13 @@ import numpy as np
 import torch
 
 from guide.config.env import REWARD_GROUPS, EnvConfig
+from guide.contracts import PROPRIO_SLICES, observation_shapes
 from guide.envs import observations as O
 from guide.envs import terminations as T
 from guide.envs.curriculum import GoalCurriculum, TerrainCurriculum, level_of_row, maze_columns
 from guide.envs.episodes import EpisodeSpec
 from guide.envs.rewards import RewardContext, compute_rewards, reward_table
 from guide.envs.world import GoalFields, make_layout, tile_seed, unique_layouts
-from guide.robot.backend import PROPRIO_DIM, PROPRIO_SLICES
 from guide.robot.collision import CollisionMap
 from guide.robot.command import filter_command
 from guide.terrain import build_world
@@ -55,9 +55,10 @@ class NavEnv:
         device: torch device of every tensor.
         episodes: optional fixed episodes (see :meth:`set_episodes`); curricula are then off.
 
-    Attributes:
-        num_envs, device, obs_shapes {key: shape without N}, step_dt (0.1 s),
-        max_episode_steps (600), reward_groups ("sparse", "dense").
+    Implements ``guide.contracts.EpisodeEnv``. Attributes:
+        num_envs, device, obs_shapes {key: shape without N} (``guide.contracts.
+        observation_shapes(cfg)``, keys and units in ``guide.contracts.OBSERVATIONS``),
+        step_dt (0.1 s), max_episode_steps (600), reward_groups ("sparse", "dense").
 
     Privileged state (read-only for baselines, evaluation and plots; all ``(N, ...)``):
         ``tile`` (long), ``world`` (``TerrainWorld``), ``spawn_l`` / ``goal_l`` tile-local
@@ -96,18 +97,7 @@ class NavEnv:
         self._rewards = reward_table(cfg.reward)
         n, dev = num_envs, self.device
         self._gen = torch.Generator(device=dev).manual_seed(self.seed)
-        cam = cfg.camera
-        self.obs_shapes: dict[str, tuple[int, ...]] = {
-            "prop_low": (cfg.prop_low_frames, PROPRIO_DIM),
-            "prop_high": (cfg.prop_high_frames, PROPRIO_DIM),
-            "depth": (cfg.depth_frames, cam.out_height, cam.out_width),
-            "goal0": (3,),
-            "critic_vec": (O.CRITIC_VEC_DIM,),
-            "critic_maps": (2, cfg.terrain.critic_map_size, cfg.terrain.critic_map_size),
-            "vel_b": (3,),
-            "goal_b": (3,),
-            "spawn_b": (3,),
-        }
+        self.obs_shapes: dict[str, tuple[int, ...]] = observation_shapes(cfg)
         self.terrain_curriculum = TerrainCurriculum(cfg.curriculum, n, dev, self._gen)
         self.goal_curriculum = GoalCurriculum(cfg.curriculum, n)
         self._episodes: list[EpisodeSpec] | None = None

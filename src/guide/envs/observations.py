@@ -10,6 +10,10 @@ import math
 
 import torch
 
+# the critic vector's layout is part of the contract; re-exported here for the env's readers
+from guide.contracts import CRITIC_VEC_DIM as CRITIC_VEC_DIM
+from guide.contracts import CRITIC_VEC_SLICES as CRITIC_VEC_SLICES
+
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     """Wrap angles to [-pi, pi) [rad], any shape."""
@@ -157,7 +161,8 @@ def critic_vector(
     da_max: torch.Tensor,
     contacts: torch.Tensor,
 ) -> torch.Tensor:
-    """The privileged critic vector of the paper's Appendix C, in this order.
+    """The privileged critic vector of the paper's Appendix C, in the order of
+    ``guide.contracts.CRITIC_VEC_FIELDS`` (:data:`CRITIC_VEC_SLICES`).
 
     ``[p_t (46), v_b (3), I_reach (1), g_t (3), s_t (3), a_max (3), da_max (3), contacts (4)]``
     -> (N, 66) float32.
@@ -175,17 +180,3 @@ def critic_vector(
         ],
         dim=-1,
     )
-
-
-#: Layout of ``critic_vec``: name -> (start, stop).
-CRITIC_VEC_SLICES: dict[str, tuple[int, int]] = {
-    "p_t": (0, 46),
-    "lin_vel_b": (46, 49),
-    "reachable": (49, 50),
-    "goal_b": (50, 53),
-    "spawn_b": (53, 56),
-    "a_max": (56, 59),
-    "da_max": (59, 62),
-    "contacts": (62, 66),
-}
-CRITIC_VEC_DIM = 66

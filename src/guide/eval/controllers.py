@@ -28,7 +28,7 @@ import math
 
 import torch
 
-from guide.robot.backend import PROPRIO_SLICES
+from guide.contracts import PROPRIO_SLICES
 
 
 def _wrap(a: torch.Tensor) -> torch.Tensor:

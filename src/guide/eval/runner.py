@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from guide.config.eval import SETTINGS, EvalConfig, EvalSetting, get_setting, layout_seeds
+from guide.contracts import ANCHOR_KEYS
 from guide.eval.metrics import summarize
 
 log = logging.getLogger(__name__)
@@ -104,14 +105,11 @@ def run_episodes(
         active = env.active.clone()
         ep_idx = env.episode_index.clone()
         if anchors:
-            for k, (key, obs_key, dims) in enumerate(
-                (("goal", "goal_b", 2), ("spawn", "spawn_b", 2), ("vel", "vel_b", 3))
-            ):
+            for k, (key, dims) in enumerate((("goal", 2), ("spawn", 2), ("vel", 3))):
                 if key in anchors:
                     has[key] = True
-                    e = torch.linalg.vector_norm(
-                        anchors[key][:, :dims] - obs[obs_key][:, :dims], dim=-1
-                    )
+                    target = obs[ANCHOR_KEYS[key]]
+                    e = torch.linalg.vector_norm(anchors[key][:, :dims] - target[:, :dims], dim=-1)
                     err[:, k] += torch.where(active, e, torch.zeros_like(e))
         if deployment:
             if not anchors or "goal" not in anchors:
@@ -121,7 +119,8 @@ def run_episodes(
                 & ~halted
                 & (torch.linalg.vector_norm(anchors["goal"][:, :2], dim=-1) < halt_radius)
             )
-            fd = torch.where(newly, torch.linalg.vector_norm(obs["goal_b"][:, :2], dim=-1), fd)
+            d_true = torch.linalg.vector_norm(obs[ANCHOR_KEYS["goal"]][:, :2], dim=-1)
+            fd = torch.where(newly, d_true, fd)
             halted |= newly
             action = torch.where(halted[:, None], torch.zeros_like(action), action)
             if bool(newly.any()):

@@ -6,9 +6,9 @@ Public API: :class:`GuideActorCritic` (``act`` / ``evaluate`` / ``value`` / stat
 Sizes come from ``guide.config.networks`` (``NETWORK_PRESETS``, ``VARIANTS``).
 """
 
+from guide.contracts import ANCHOR_KEYS
 from guide.networks.export import ActorExport, export_onnx
 from guide.networks.guide_net import (
-    ANCHOR_KEYS,
     STATE_KEYS,
     ActOutput,
     EvalOutput,

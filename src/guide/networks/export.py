@@ -1,11 +1,12 @@
 """ONNX-exportable deterministic actor with explicit recurrent state.
 
-``ActorExport(model).forward`` takes, in order (``B`` = batch, usually 1 on the robot):
+``ActorExport(model).forward`` takes, in order (``B`` = batch, usually 1 on the robot;
+observations in ``guide.contracts.ACTOR_KEYS`` order):
 
 ==============  =================  ==========================================================
 input           shape              meaning
 ==============  =================  ==========================================================
-prop_low        (B, 10, 46)        10 Hz proprio history (``guide.robot.PROPRIO_SLICES``)
+prop_low        (B, 10, 46)        10 Hz proprio history (``guide.contracts.PROPRIO_SLICES``)
 prop_high       (B, 20, 46)        200 Hz proprio, ``prop_high[:, -1] == prop_low[:, -1]``
 depth           (B, 8, 30, 43)     depth history in [-0.5, 0.5]; only ``depth[:, -1]`` is read
 goal0           (B, 3)             initial target [x m, y m, yaw rad] in the spawn body frame
@@ -30,7 +31,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from guide.networks.guide_net import ACTOR_KEYS, GuideActorCritic
+from guide.contracts import ACTOR_KEYS, ORACLE_KEYS
+from guide.networks.guide_net import GuideActorCritic
 
 
 class ActorExport(nn.Module):
@@ -41,7 +43,7 @@ class ActorExport(nn.Module):
         self.model = model
         self.gt_train = model.spec.gt_train
         self.state_keys = tuple(model.state_keys)
-        extra = ("goal_b", "spawn_b") if self.gt_train else ()
+        extra = ORACLE_KEYS if self.gt_train else ()
         self.input_names: list[str] = [*ACTOR_KEYS, *self.state_keys, *extra]
         self.anchor_names: list[str] = list(model.anchor_names)
         self.output_names: list[str] = [

@@ -33,6 +33,14 @@ from torch import nn
 
 from guide.config.base import ConfigError
 from guide.config.networks import NetworkConfig, VariantSpec, get_variant
+from guide.contracts import (
+    ACTION_DIM,
+    ACTOR_KEYS,
+    ANCHOR_KEYS,
+    CRITIC_KEYS,
+    ESTIMATOR_INPUTS,
+    ORACLE_KEYS,
+)
 from guide.networks import odometry
 from guide.networks.layers import AttentionBlock, CrossAttention, GroupedLinear, GroupedMLP, mlp
 from guide.networks.scaling import InputScaling
@@ -40,14 +48,9 @@ from guide.networks.sequence import depth_window_index, gru_scan_with_resets
 
 log = logging.getLogger(__name__)
 
-ACTOR_KEYS = ("prop_low", "prop_high", "depth", "goal0")
-CRITIC_KEYS = ("critic_vec", "critic_maps")
-ANCHOR_KEYS = {"vel": "vel_b", "goal": "goal_b", "spawn": "spawn_b"}
-"""Anchor name -> observation key of its ground truth."""
 STATE_KEYS = ("h_prop", "h_spatial", "depth_feat", "fresh")
 """Recurrent state of every model; ``pose`` follows with ``NetworkConfig.odometry_prior``
 (``GuideActorCritic.state_keys`` is the model's own list)."""
-ACTION_DIM = 3
 _LOG_2PI = float(torch.log(torch.tensor(2.0 * torch.pi)))
 
 
@@ -222,7 +225,8 @@ class MultiCritic(nn.Module):
 
 
 class GuideActorCritic(nn.Module):
-    """GUIDE actor (with spatial anchors) and privileged multi-critic.
+    """GUIDE actor (with spatial anchors) and privileged multi-critic; implements
+    ``guide.contracts.ActorCritic`` (observation keys and anchor targets from there).
 
     Args:
         cfg: widths / depths (``NETWORK_PRESETS``).
@@ -518,8 +522,8 @@ class GuideActorCritic(nn.Module):
             deterministic if use_ground_truth is None else use_ground_truth
         )
         if self.spec.gt_train or use_gt:
-            self._need(obs, ("goal_b", "spawn_b"))
-        gt_g, gt_s = obs.get("goal_b"), obs.get("spawn_b")
+            self._need(obs, ORACLE_KEYS)
+        gt_g, gt_s = (obs.get(k) for k in ORACLE_KEYS)
         mean, anchors, new_state = self._step(
             obs["prop_low"], obs["prop_high"], obs["depth"][:, -1], obs["goal0"], state,
             gt_g, gt_s, use_gt,
@@ -584,7 +588,7 @@ class GuideActorCritic(nn.Module):
         keys = tuple(k for k in ACTOR_KEYS if not (compact and k == "depth"))
         self._need(obs_seq, keys + (CRITIC_KEYS if values else ()))
         if self.spec.gt_train:
-            self._need(obs_seq, ("goal_b", "spawn_b"))
+            self._need(obs_seq, ORACLE_KEYS)
         t_len, b = done_prev.shape
         if actions.shape != (t_len, b, ACTION_DIM):
             raise ValueError(
@@ -606,8 +610,7 @@ class GuideActorCritic(nn.Module):
             self.spatial_gru, c.view(t_len, b, -1), state["h_spatial"], reset
         )
 
-        gt_g = flat("goal_b") if self.spec.gt_train else None
-        gt_s = flat("spawn_b") if self.spec.gt_train else None
+        gt_g, gt_s = (flat(k) for k in ORACLE_KEYS) if self.spec.gt_train else (None, None)
         anchors_flat = {k: v.reshape(tb, 3) for k, v in anchors.items()}
         x = self._actor_inputs(
             z_s.reshape(tb, -1), anchors_flat, prop_low[:, -1], gt_g, gt_s, False
@@ -711,7 +714,7 @@ class GuideActorCritic(nn.Module):
         Returns:
             ``(anchors {k: (T, B, 3)}, state after step T-1)``.
         """
-        self._need(obs_seq, ("prop_low", "prop_high", "goal0"))
+        self._need(obs_seq, ESTIMATOR_INPUTS)
         reset = done_prev.to(torch.bool)
         state = self.reset_state(state, reset[0])
         _, h_last, anchors, pose = self._prop_sequence(obs_seq, state, reset)

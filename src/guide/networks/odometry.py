@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import torch
 
-from guide.robot.backend import PROPRIO_SLICES
+from guide.contracts import PROPRIO_SLICES
 
 _CMD = PROPRIO_SLICES["a_prev"]
 _GYRO = PROPRIO_SLICES["ang_vel_b"]

@@ -6,8 +6,8 @@ badly. Every input is mapped by a fixed affine ``(x - offset) * scale`` derived 
 ranges, so the networks see O(1) values. The constants are buffers (not learned, not in the
 state dict), identical in rollouts, updates and the exported ONNX graph.
 
-Layouts: the 46-dim proprio frame of :data:`guide.robot.backend.PROPRIO_SLICES`; ``goal0`` and
-the goal / spawn anchors ``[x, y, yaw]``; ``critic_vec`` in the order docs/architecture.md fixes
+Layouts (``guide.contracts``): the 46-dim proprio frame of :data:`PROPRIO_SLICES`; ``goal0``
+and the goal / spawn anchors ``[x, y, yaw]``; ``critic_vec`` in :data:`CRITIC_VEC_FIELDS` order
 (``p_t 46, lin_vel_b 3, reachable 1, goal_b 3, spawn_b 3, a_max 3, da_max 3, contacts 4``).
 """
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from guide.robot.backend import PROPRIO_DIM, PROPRIO_SLICES
+from guide.contracts import CRITIC_VEC_DIM, CRITIC_VEC_FIELDS, PROPRIO_DIM, PROPRIO_SLICES
 
 #: Scale of each proprio field: t_ep [s], a_prev [m/s, rad/s], ang_vel [rad/s], gravity [1],
 #: q and q_target_prev [rad] (offset: the default pose), dq [rad/s].
@@ -31,17 +31,20 @@ FRAME_SCALES = {
 }
 #: Scale of a planar pose ``[x, y, yaw]`` in the body frame [1/m, 1/m, 1/rad].
 POSE_SCALE = (0.2, 0.2, 1.0)
-#: Scales of the critic vector's fields after ``p_t`` (docs/architecture.md order).
-CRITIC_TAIL = (
-    ("lin_vel_b", 3, 1.0),
-    ("reachable", 1, 1.0),
-    ("goal_b", 3, None),  # pose scale
-    ("spawn_b", 3, None),
-    ("a_max", 3, 1.0),
-    ("da_max", 3, 2.0),
-    ("contacts", 4, 1.0),
-)
-CRITIC_DIM = PROPRIO_DIM + sum(n for _, n, _ in CRITIC_TAIL)
+#: Scale of each critic-vector field after ``p_t``: velocity [s/m], reachable [1], goal / spawn
+#: (None: the pose scale), a_max [s/m, s/rad], da_max [s/m, s/rad], contacts [1].
+CRITIC_SCALES = {
+    "lin_vel_b": 1.0,
+    "reachable": 1.0,
+    "goal_b": None,
+    "spawn_b": None,
+    "a_max": 1.0,
+    "da_max": 2.0,
+    "contacts": 1.0,
+}
+#: ``(name, width, scale)`` of the critic vector's fields after ``p_t``, in layout order.
+CRITIC_TAIL = tuple((name, n, CRITIC_SCALES[name]) for name, n in CRITIC_VEC_FIELDS[1:])
+CRITIC_DIM = CRITIC_VEC_DIM
 
 
 def frame_affine() -> tuple[torch.Tensor, torch.Tensor]:
@@ -63,8 +66,8 @@ class InputScaling(nn.Module):
 
     Args:
         frame_dim: proprio frame width (46; anything else leaves frames unscaled).
-        critic_dim: critic vector width (66 = the layout of docs/architecture.md; anything else scales only
-            its leading proprio frame when it has one).
+        critic_dim: critic vector width (66 = :data:`CRITIC_VEC_DIM`; anything else scales
+            only its leading proprio frame when it has one).
         enabled: False makes every map the identity (``NetworkConfig.input_scaling``).
         time_max_s: clamp of the episode-time input of the actor's frames [s]; 0 = none
             (``NetworkConfig.time_saturation_s``).

@@ -24,13 +24,15 @@ import torch
 from torch import nn
 
 from guide.config.rl import DaggerConfig
+from guide.contracts import ACTOR_KEYS, TARGET_KEYS
 from guide.rl.estimator import anchor_errors
 from guide.rl.stage import StageTrainer
 
 __all__ = ["DAGGER_KEYS", "DaggerTrainer", "actor_parameters", "make_teacher"]
 
-DAGGER_KEYS = ("prop_low", "prop_high", "goal0", "vel_b", "goal_b", "spawn_b")
-"""Observation keys stored per step (depth is stored apart, compact)."""
+DAGGER_KEYS = tuple(k for k in ACTOR_KEYS if k != "depth") + TARGET_KEYS
+"""Observation keys stored per step: the actor's inputs but depth (stored apart, compact) and
+the anchors' ground truth (``prop_low, prop_high, goal0, vel_b, goal_b, spawn_b``)."""
 
 
 def actor_parameters(model: nn.Module) -> list[nn.Parameter]:

@@ -22,12 +22,14 @@ import torch
 from torch import nn
 
 from guide.config.rl import EstimatorConfig
+from guide.contracts import ANCHOR_KEYS, ESTIMATOR_INPUTS, TARGET_KEYS
 from guide.rl.stage import StageTrainer
 
 __all__ = ["ESTIMATOR_KEYS", "EstimatorTrainer", "anchor_errors", "estimator_parameters"]
 
-ESTIMATOR_KEYS = ("prop_low", "prop_high", "goal0", "vel_b", "goal_b", "spawn_b")
-"""Observation keys the estimator reads or is fitted to."""
+ESTIMATOR_KEYS = ESTIMATOR_INPUTS + TARGET_KEYS
+"""Observation keys the estimator reads or is fitted to (``prop_low, prop_high, goal0, vel_b,
+goal_b, spawn_b``)."""
 
 
 def estimator_parameters(model: nn.Module) -> list[nn.Parameter]:
@@ -39,8 +41,6 @@ def estimator_parameters(model: nn.Module) -> list[nn.Parameter]:
 def anchor_errors(anchors: Mapping[str, torch.Tensor], obs: Mapping[str, torch.Tensor]) -> dict:
     """Mean anchor errors of the heads present, named as the PPO runner logs them: velocity L2
     ``anchor/vel_error`` [m/s], goal / spawn xy L2 ``anchor/goal_error_m`` [m] ..."""
-    from guide.networks.guide_net import ANCHOR_KEYS
-
     out = {}
     for name, key in ANCHOR_KEYS.items():
         if name in anchors:

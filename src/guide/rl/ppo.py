@@ -77,6 +77,7 @@ def sequence_log_prob(out: Any, actions: Tensor) -> Tensor:
 
 
 def _evaluate(model: nn.Module, mb: MiniBatch) -> Any:
+    # ActorCritic.evaluate takes the actions (for their log-probability); a minimal model may not
     fn = model.evaluate
     if "actions" in inspect.signature(fn).parameters:
         return fn(mb.obs, mb.state0, mb.done_prev, actions=mb.actions)
@@ -92,10 +93,11 @@ def _estimation(model: nn.Module, anchors: Any, obs: Mapping[str, Tensor]) -> tu
 
 
 class PPO:
-    """PPO on a recurrent actor-critic that follows the ``GuideActorCritic`` API.
+    """PPO on a recurrent actor-critic that follows ``guide.contracts.ActorCritic``.
 
     Args:
-        model: the actor-critic (``evaluate``, ``estimation_loss``, parameters).
+        model: the actor-critic (``evaluate``, ``estimation_loss``, parameters; ``log_std`` and
+            ``critic`` where it has them).
         cfg: hyper-parameters.
         group_weights: ``(G,)`` weights of the per-group advantages.
         dist_ctx: distributed context (single process by default).

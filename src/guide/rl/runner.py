@@ -1,11 +1,12 @@
 """The on-policy training loop: collect a rollout, compute Multi-Critic advantages, update.
 
-The runner sees only the env protocol (``reset``, ``step`` -> obs, reward groups, terminated,
-truncated, extras; ``num_envs``, ``device``, ``reward_groups``, ``obs_shapes``) and the
-actor-critic API (``initial_state``, ``reset_state``, ``detach_state``, ``act``, ``value``,
-``evaluate``, ``estimation_loss``). Everything that decides the next iteration -- weights,
-optimizer, learning rate, RNGs, the env, the current observation and recurrent state -- is in
-the checkpoint, so a resumed run continues exactly as the uninterrupted one would.
+The runner sees only the env protocol (``guide.contracts.VecEnv``: ``reset``, ``step`` -> obs,
+reward groups, terminated, truncated, extras; ``num_envs``, ``device``, ``reward_groups``,
+``obs_shapes``) and the actor-critic API (``guide.contracts.ActorCritic``: ``initial_state``,
+``reset_state``, ``detach_state``, ``act``, ``value``, ``evaluate``, ``estimation_loss``; the
+optional members it probes are listed there). Everything that decides the next iteration --
+weights, optimizer, learning rate, RNGs, the env, the current observation and recurrent state
+-- is in the checkpoint, so a resumed run continues exactly as the uninterrupted one would.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from torch import Tensor, nn
 
 from guide.config.base import ConfigError
 from guide.config.rl import PPOConfig, RunnerConfig
+from guide.contracts import ANCHOR_KEYS, VecEnv
 from guide.rl.checkpoint import (
     FORMAT_VERSION,
     CheckpointError,
@@ -43,9 +45,6 @@ from guide.rl.storage import RolloutStorage
 __all__ = ["Runner", "TrainingStopped"]
 
 log = logging.getLogger(__name__)
-
-ANCHOR_TARGETS = {"vel": "vel_b", "goal": "goal_b", "spawn": "spawn_b"}
-"""Anchor head name -> observation key of its ground truth."""
 
 
 class TrainingStopped(RuntimeError):
@@ -81,8 +80,8 @@ class Runner:
     """Train ``model`` on ``env`` with recurrent Multi-Critic PPO.
 
     Args:
-        env: a vectorised env following the guide env protocol (``num_envs`` envs).
-        model: the actor-critic on ``env.device``.
+        env: a vectorised env (``guide.contracts.VecEnv``, ``num_envs`` envs).
+        model: the actor-critic on ``env.device`` (``guide.contracts.ActorCritic``).
         ppo: PPO hyper-parameters (``ppo.group_names`` must equal ``env.reward_groups``).
         runner: run length, checkpoint and logging options.
         seed: run seed; this rank's RNGs use ``seed + rank``.
@@ -96,7 +95,7 @@ class Runner:
 
     def __init__(
         self,
-        env: Any,
+        env: VecEnv,
         model: nn.Module,
         ppo: PPOConfig,
         runner: RunnerConfig,
@@ -143,6 +142,7 @@ class Runner:
         self.generator = torch.Generator().manual_seed(self.seed * 1000 + 17 + rank)
         self.action_generator = torch.Generator(device=self.device)
         self.action_generator.manual_seed(self.seed * 1000 + 29 + rank)
+        # ActorCritic.act takes a generator; a minimal policy may not
         self._act_takes_generator = "generator" in inspect.signature(model.act).parameters
         if not self._act_takes_generator:  # the policy samples from torch's global generator
             torch.manual_seed(self.seed * 1000 + 29 + rank)
@@ -179,7 +179,7 @@ class Runner:
         """Per-env anchor errors ``(N,)``: velocity L2 [m/s], target / spawn xy L2 [m] and
         wrapped yaw [rad], for the heads the model has."""
         out = {}
-        for name, key in ANCHOR_TARGETS.items():
+        for name, key in ANCHOR_KEYS.items():
             pred = anchors.get(name)
             if pred is None or key not in obs:
                 continue

@@ -1,8 +1,9 @@
 """Lite3 quadruped: constants, leg kinematics, trot gait and locomotion backends.
 
 ``SurrogateLocomotion`` (batched torch model of a tracking low-level controller) and the MuJoCo
-backend implement :class:`~guide.robot.backend.LocomotionBackend`; both produce the 46-dim
-200 Hz proprio frames laid out by :data:`~guide.robot.backend.PROPRIO_SLICES`. Submodules are
+backend implement :class:`~guide.contracts.LocomotionBackend`; both produce the 46-dim
+200 Hz proprio frames laid out by :data:`~guide.contracts.PROPRIO_SLICES` (both re-exported by
+``guide.robot.backend``). Submodules are
 imported lazily (``guide.robot.mujoco_backend`` pulls in MuJoCo only when asked for).
 """
 

@@ -28,12 +28,12 @@ import numpy as np
 import torch
 
 from guide.config.mujoco import MujocoConfig
+from guide.contracts import PROPRIO_DIM, PROPRIO_SLICES, LocomotionStep
 from guide.robot.mujoco_controller import TrotController
 
 log = logging.getLogger(__name__)
 
-PROPRIO_DIM_MJ = 46
-"""Width of a proprio frame (must equal ``guide.robot.backend.PROPRIO_DIM``)."""
+_P = PROPRIO_SLICES
 _SENS_TOUCH = slice(0, 4)
 _SENS_WALL = 4
 _SENS_TORSO_FLOOR = 5
@@ -141,8 +141,6 @@ class MujocoLocomotion:
         collision: Any | None = None,
         world: Any | None = None,
     ) -> None:
-        from guide.robot.backend import PROPRIO_DIM, LocomotionStep
-
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if collision is not None and world is None:
@@ -150,8 +148,6 @@ class MujocoLocomotion:
                 "MujocoLocomotion needs the TerrainWorld (world=...) to build wall boxes when a "
                 "CollisionMap is given"
             )
-        if PROPRIO_DIM != PROPRIO_DIM_MJ:
-            raise RuntimeError(f"proprio layout changed: {PROPRIO_DIM} != {PROPRIO_DIM_MJ}")
         self._step_cls = LocomotionStep
         self.cfg = cfg or MujocoConfig()
         self.num_envs = num_envs
@@ -307,7 +303,7 @@ class MujocoLocomotion:
             raise ValueError(f"t_ep must be ({n},), got {tuple(t0.shape)}")
         k, nsub = cfg.controller_decimation, cfg.physics_substeps
         n_updates = self.substeps // k
-        frames = np.empty((n, self.substeps, PROPRIO_DIM_MJ), np.float64)
+        frames = np.empty((n, self.substeps, PROPRIO_DIM), np.float64)
         collided = np.zeros(n, bool)
         fell = np.zeros(n, bool)
         cos_tilt = np.cos(cfg.fall_tilt)
@@ -332,12 +328,12 @@ class MujocoLocomotion:
             sens = rec["sensordata"]  # every physics step
             rot = quat_to_rot(qpos[..., 3:7])
             sl = slice(u * k, (u + 1) * k)
-            frames[:, sl, 1:4] = cmd_c.numpy()[:, None]
-            frames[:, sl, 4:7] = qvel[..., 3:6]
-            frames[:, sl, 7:10] = -rot[..., 2, :]
-            frames[:, sl, 10:22] = qpos[..., 7:]
-            frames[:, sl, 22:34] = qvel[..., 6:]
-            frames[:, sl, 34:46] = q_np
+            frames[:, sl, _P["a_prev"]] = cmd_c.numpy()[:, None]
+            frames[:, sl, _P["ang_vel_b"]] = qvel[..., 3:6]
+            frames[:, sl, _P["gravity_b"]] = -rot[..., 2, :]
+            frames[:, sl, _P["q"]] = qpos[..., 7:]
+            frames[:, sl, _P["dq"]] = qvel[..., 6:]
+            frames[:, sl, _P["q_target_prev"]] = q_np
             collided |= (sens[..., _SENS_WALL] > 0).any(axis=1)
             tilted = rot[..., 2, 2] < cos_tilt
             low = qpos[..., 2] < cfg.fall_height
@@ -346,7 +342,8 @@ class MujocoLocomotion:
             self._qacc = rec["qacc"][:, -1, 6:]
             self._touch = sens[:, -1, _SENS_TOUCH]
             self.q_target = q_set[:, -1].contiguous()
-        frames[:, :, 0] = t0.numpy()[:, None] + self.dt * np.arange(1, self.substeps + 1)
+        t_sub = t0.numpy()[:, None] + self.dt * np.arange(1, self.substeps + 1)  # (N, S) [s]
+        frames[:, :, _P["t_ep"].start] = t_sub
         self._add_sensor_noise(frames)
         self.cmd_prev = cmd_c.clone()
         s = self._state()
@@ -368,9 +365,9 @@ class MujocoLocomotion:
     def _add_sensor_noise(self, frames: np.ndarray) -> None:
         """Add white encoder / IMU noise (``cfg.*_noise``) to ``frames (N, S, 46)`` in place."""
         cfg = self.cfg
-        sigma = np.zeros(PROPRIO_DIM_MJ)
-        sigma[4:7], sigma[7:10] = cfg.gyro_noise, cfg.gravity_noise
-        sigma[10:22], sigma[22:34] = cfg.joint_pos_noise, cfg.joint_vel_noise
+        sigma = np.zeros(PROPRIO_DIM)
+        sigma[_P["ang_vel_b"]], sigma[_P["gravity_b"]] = cfg.gyro_noise, cfg.gravity_noise
+        sigma[_P["q"]], sigma[_P["dq"]] = cfg.joint_pos_noise, cfg.joint_vel_noise
         if not sigma.any():
             return
         z = torch.randn(frames.shape, generator=self._gen, dtype=torch.float64).numpy()
