@@ -141,9 +141,19 @@ def test_storage_replay_reproduces_collection_log_probs():
     run.collect()
     st = run.storage
     assert st.dones.any() and st.done_prev[0].all()  # episodes end inside the rollout
-    ev = run.model.evaluate(st.obs, st.state0, st.done_prev)
-    torch.testing.assert_close(ev.log_prob(st.actions), st.log_probs)
+    ev = run.model.evaluate(st.obs, st.state0, st.done_prev, st.actions)
+    torch.testing.assert_close(ev.log_prob, st.log_probs)
     torch.testing.assert_close(run.ppo.values_from_model(ev.values), st.values)
+
+
+def test_storage_takes_whole_transitions_and_lr_is_public():
+    run = _runner()
+    with pytest.raises(ValueError, match="transition lacks rewards, dones, time_outs"):
+        run.ppo.act(run.obs, run.state, run.last_done)
+        run.storage.add(run.ppo.transition)
+    run.ppo.set_learning_rate(3e-4)
+    assert run.ppo.learning_rate == 3e-4
+    assert all(g["lr"] == 3e-4 for g in run.ppo.optimizer.param_groups)
 
 
 def test_ppo_update_trains_and_adapts_lr():

@@ -106,16 +106,20 @@ class ActOut:
 class EvalOut:
     mean: torch.Tensor
     log_std: torch.Tensor
+    log_prob: torch.Tensor
     entropy: torch.Tensor
     anchors: dict
     values: torch.Tensor
 
-    def log_prob(self, actions):
-        return torch.distributions.Normal(self.mean, self.log_std.exp()).log_prob(actions).sum(-1)
-
 
 class TinyPolicy(nn.Module):
-    """GRU actor (hidden ``h``, batch-first state), a velocity anchor head, ``G`` critics."""
+    """GRU actor (hidden ``h``, batch-first state), a velocity anchor head, ``G`` critics.
+
+    Declares what the trainer reads (as ``GuideActorCritic`` does): it samples from torch's
+    global RNG and has no depth-feature cache."""
+
+    samples_with_generator = False
+    has_depth_cache = False
 
     def __init__(self, groups=2, hidden=8):
         super().__init__()
@@ -146,7 +150,7 @@ class TinyPolicy(nn.Module):
         action = mean if deterministic else dist.sample()
         return ActOut(action, dist.log_prob(action).sum(-1), mean, anchors, {"h": h})
 
-    def evaluate(self, obs_seq, state0, done_prev):
+    def evaluate(self, obs_seq, state0, done_prev, actions):
         h, hs = state0["h"], []
         for t in range(obs_seq["x"].shape[0]):
             h = self.gru(obs_seq["x"][t], h * (~done_prev[t]).unsqueeze(-1))
@@ -155,7 +159,8 @@ class TinyPolicy(nn.Module):
         mean, anchors = self._head(hs)
         log_std = self.log_std.expand_as(mean)
         ent = torch.distributions.Normal(mean, log_std.exp()).entropy().sum(-1)
-        return EvalOut(mean, log_std, ent, anchors, self.value(obs_seq))
+        log_prob = torch.distributions.Normal(mean, log_std.exp()).log_prob(actions).sum(-1)
+        return EvalOut(mean, log_std, log_prob, ent, anchors, self.value(obs_seq))
 
     def value(self, obs):
         return self.critic(obs["x"])
@@ -201,13 +206,15 @@ def test_tiny_policy_replay_matches_act():
         obs, _, term, trunc, _ = env.step(out.action)
         done = term | trunc
         state = pol.reset_state(out.state, done)
-    ev = pol.evaluate({"x": torch.stack(xs)}, state0, torch.stack(dps))
-    torch.testing.assert_close(ev.log_prob(torch.stack(acts)), torch.stack(lps))
+    ev = pol.evaluate({"x": torch.stack(xs)}, state0, torch.stack(dps), torch.stack(acts))
+    torch.testing.assert_close(ev.log_prob, torch.stack(lps))
 
 
 class TinyPolicyGen(TinyPolicy):
     """Like :class:`TinyPolicy` but draws its action noise from a given generator (as
     ``GuideActorCritic.act(..., generator=)`` does)."""
+
+    samples_with_generator = True
 
     def act(self, obs, state, deterministic=False, generator=None):
         h = self.gru(obs["x"], state["h"])

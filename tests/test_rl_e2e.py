@@ -80,7 +80,7 @@ def test_rollout_after_an_update_replays_exactly():
     from guide.config.base import override
     from guide.config.rl import get_train_config
     from guide.rl.factory import make_runner
-    from guide.rl.ppo import _evaluate, gaussian_kl
+    from guide.rl.ppo import gaussian_kl
 
     cfg = override(
         get_train_config("smoke"),
@@ -91,7 +91,7 @@ def test_rollout_after_an_update_replays_exactly():
         run.collect()
         mb = next(run.storage.mini_batches(1, 1, run.generator))
         with torch.no_grad():
-            out = _evaluate(run.model, mb)
+            out = run.model.evaluate(mb.obs, mb.state0, mb.done_prev, mb.actions)
             std = out.log_std.exp().expand_as(out.mean)
             kl = gaussian_kl(mb.old_mean, mb.old_std, out.mean, std)
         assert float(kl.max()) < 1e-8, f"iteration {it}: replay KL {float(kl.max()):.3g}"

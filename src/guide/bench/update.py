@@ -48,6 +48,11 @@ class ReencodeDepth(nn.Module):
         """The wrapped model's log standard deviation parameter."""
         return self.model.log_std
 
+    @property
+    def critic(self) -> nn.Module:
+        """The wrapped model's critics (clipped apart from the actor, as in training)."""
+        return self.model.critic
+
     def evaluate(self, obs_seq: Any, state0: Any, done_prev: Any, actions: Any) -> Any:
         """``model.evaluate`` with every depth window re-encoded."""
         return self.model.evaluate(obs_seq, state0, done_prev, actions, reencode_depth=True)
@@ -79,8 +84,7 @@ def advantage_weights(ctx: RunContext, model: nn.Module) -> torch.Tensor:
 def fill_storage(ctx: RunContext, model: nn.Module, b: int, gen: torch.Generator) -> Any:
     """A full :class:`RolloutStorage` of ``b`` envs x ``T`` steps of synthetic data (see the
     module docstring)."""
-    from guide.rl.ppo import sequence_log_prob
-    from guide.rl.storage import RolloutStorage
+    from guide.rl.storage import RolloutStorage, Transition
 
     ppo = ctx.train_cfg.ppo
     t_len, dev = ppo.num_steps, ctx.device
@@ -93,7 +97,7 @@ def fill_storage(ctx: RunContext, model: nn.Module, b: int, gen: torch.Generator
     state0 = model.initial_state(b, dev)
     with torch.no_grad():
         ev = model.evaluate(obs, state0, done_prev, actions)
-        log_prob = sequence_log_prob(ev, actions)
+        log_prob = ev.log_prob
         std = ev.log_std.exp().expand_as(ev.mean)
     groups = ev.values.shape[-1]
     rewards = (0.1 * torch.randn(t_len, b, groups, generator=gen)).to(dev)
@@ -101,9 +105,12 @@ def fill_storage(ctx: RunContext, model: nn.Module, b: int, gen: torch.Generator
     st.set_initial_state(state0)
     for t in range(t_len):
         st.add(
-            {k: v[t] for k, v in obs.items()},
-            actions[t], log_prob[t], ev.mean[t], std[t], ev.values[t], rewards[t],
-            dones[t], time_outs[t], done_prev[t],
+            Transition(
+                obs={k: v[t] for k, v in obs.items()}, actions=actions[t],
+                log_probs=log_prob[t], action_mean=ev.mean[t], action_std=std[t],
+                values=ev.values[t], rewards=rewards[t], dones=dones[t],
+                time_outs=time_outs[t], done_prev=done_prev[t],
+            )
         )  # fmt: skip
     with torch.no_grad():
         last_values = model.value({k: v[-1] for k, v in obs.items()})

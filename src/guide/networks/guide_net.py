@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 from collections.abc import Mapping
+from typing import ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -257,7 +258,21 @@ class GuideActorCritic(nn.Module):
     that head (not trained, not an actor input); ``gt-inference`` trains as ``full`` and
     replaces ``goal`` / ``spawn`` by ``goal_b`` / ``spawn_b`` in ``act(deterministic=True)``;
     ``gt-train`` has no anchor heads and reads ``goal_b`` / ``spawn_b`` at every step.
+
+    What a trainer reads of the model (``guide.rl.ppo``; a model for the trainer declares the
+    same): the class attributes :attr:`samples_with_generator` and :attr:`has_depth_cache`,
+    :attr:`state_keys`, :attr:`value_names` (critic columns), :attr:`anchor_names` (enabled
+    heads), the parameter ``log_std (3,)`` (the action std ``exp(log_std)`` of every state) and
+    the module ``critic`` (the privileged critics; clipped apart from the actor);
+    ``reset_state`` / ``detach_state`` / ``refresh_depth_cache`` return the new state.
     """
+
+    samples_with_generator: ClassVar[bool] = True
+    """``act(..., generator=)`` draws the action noise from the given generator (the trainer's
+    seeded ``action`` generator); a model without it samples from torch's global RNG."""
+    has_depth_cache: ClassVar[bool] = True
+    """The recurrent state caches encoded depth frames (``depth_feat``): after a weight update
+    the trainer calls :meth:`refresh_depth_cache` before the next rollout."""
 
     def __init__(
         self,

@@ -3,11 +3,13 @@
 Sees only the env protocol (``reset`` / ``step`` / ``reward_groups`` / ``obs_shapes``) and the
 actor-critic API of :class:`guide.networks.GuideActorCritic`.
 
-- :mod:`guide.rl.storage`: :class:`RolloutStorage` (T x N, whole-sequence mini-batches).
+- :mod:`guide.rl.storage`: :class:`RolloutStorage` (T x N, whole-sequence mini-batches), filled
+  one :class:`Transition` per step by the algorithm.
 - :mod:`guide.rl.gae`: :func:`compute_gae` (per group, timeout bootstrap),
   :func:`combine_advantages` (``normalize(sum_k w_k A^k)``).
-- :mod:`guide.rl.ppo`: :class:`PPO` (clipped surrogate, summed value loss, entropy, anchor loss,
-  adaptive LR, gradient clip, NaN guard).
+- :mod:`guide.rl.ppo`: :class:`PPO` (``act`` / ``process_env_step`` / ``compute_returns`` /
+  ``update``: clipped surrogate, summed value loss, entropy, anchor loss, adaptive LR, gradient
+  clip, NaN guard).
 - :mod:`guide.rl.runner`: :class:`Runner` (rollouts, logging, checkpoints, signals).
 - :mod:`guide.rl.checkpoint`: atomic checkpoints, :func:`load_policy` (eval / deploy).
 - :mod:`guide.rl.distributed`: torchrun scale-out (:class:`DistContext`).
@@ -19,7 +21,7 @@ from guide.rl.distributed import DistContext, init_distributed
 from guide.rl.gae import combine_advantages, compute_gae
 from guide.rl.ppo import PPO, NonFiniteLossError
 from guide.rl.runner import Runner, TrainingStopped
-from guide.rl.storage import MiniBatch, RolloutStorage
+from guide.rl.storage import MiniBatch, RolloutStorage, Transition
 
 __all__ = [
     "PPO",
@@ -30,6 +32,7 @@ __all__ = [
     "RolloutStorage",
     "Runner",
     "TrainingStopped",
+    "Transition",
     "combine_advantages",
     "compute_gae",
     "init_distributed",

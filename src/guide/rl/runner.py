@@ -1,16 +1,18 @@
 """The on-policy training loop: collect a rollout, compute Multi-Critic advantages, update.
 
 The runner sees only the env protocol (``reset``, ``step`` -> obs, reward groups, terminated,
-truncated, extras; ``num_envs``, ``device``, ``reward_groups``, ``obs_shapes``) and the
-actor-critic API (``initial_state``, ``reset_state``, ``detach_state``, ``act``, ``value``,
-``evaluate``, ``estimation_loss``). Everything that decides the next iteration -- weights,
-optimizer, learning rate, RNGs, the env, the current observation and recurrent state -- is in
-the checkpoint, so a resumed run continues exactly as the uninterrupted one would.
+truncated, extras; ``num_envs``, ``device``, ``reward_groups``, ``obs_shapes``) and, as in
+rsl_rl's ``OnPolicyRunner``, drives the algorithm (:class:`~guide.rl.ppo.PPO`:
+``start_rollout``, ``act``, ``process_env_step``, ``compute_returns``, ``update``), which owns
+the rollout storage; of the model it calls only ``initial_state`` and ``detach_state`` itself
+(and reads ``samples_with_generator``). Everything that decides the next iteration --
+weights, optimizer, learning rate, RNGs, the env, the current observation and recurrent
+state -- is in the checkpoint, so a resumed run continues exactly as the uninterrupted one
+would.
 """
 
 from __future__ import annotations
 
-import inspect
 import json
 import logging
 import math
@@ -37,8 +39,7 @@ from guide.rl.checkpoint import (
     restore_rng,
 )
 from guide.rl.distributed import DistContext
-from guide.rl.ppo import PPO, NonFiniteLossError, action_std
-from guide.rl.storage import RolloutStorage
+from guide.rl.ppo import PPO, NonFiniteLossError
 
 __all__ = ["Runner", "TrainingStopped"]
 
@@ -50,11 +51,6 @@ ANCHOR_TARGETS = {"vel": "vel_b", "goal": "goal_b", "spawn": "spawn_b"}
 
 class TrainingStopped(RuntimeError):
     """Training stopped on a non-finite loss; the last good checkpoint was kept."""
-
-
-def _state_out(new: Any, old: Any) -> Any:
-    # reset_state / detach_state may work in place (return None) or return a new dict.
-    return old if new is None else new
 
 
 def _to_cpu(x: Any) -> Any:
@@ -143,14 +139,12 @@ class Runner:
         self.generator = torch.Generator().manual_seed(self.seed * 1000 + 17 + rank)
         self.action_generator = torch.Generator(device=self.device)
         self.action_generator.manual_seed(self.seed * 1000 + 29 + rank)
-        self._act_takes_generator = "generator" in inspect.signature(model.act).parameters
-        if not self._act_takes_generator:  # the policy samples from torch's global generator
+        if not model.samples_with_generator:  # the policy samples from torch's global RNG
             torch.manual_seed(self.seed * 1000 + 29 + rank)
         self.dist.broadcast_module(model)
         self.ppo = PPO(model, ppo, adv_weights, self.dist, self.value_groups)
-        self.storage = RolloutStorage(
-            ppo.num_steps, self.num_envs, len(self.value_groups), self.device
-        )
+        self.storage = self.ppo.init_storage(ppo.num_steps, self.num_envs, self.device)
+        """The algorithm's rollout storage (read-only here: :attr:`ppo` fills it)."""
         self.iteration = 0
         self.elapsed_s = 0.0
         """Training wall time of the run so far, over resumes [s] (``max_time_s`` counts it)."""
@@ -195,18 +189,14 @@ class Runner:
 
     @torch.no_grad()
     def collect(self) -> dict[str, float]:
-        """Run ``num_steps`` env steps with the current policy into the storage.
+        """Run ``num_steps`` env steps with the current policy into the algorithm's storage,
+        then compute the returns and advantages.
 
         Returns rollout statistics: mean per-step reward per term and group, anchor errors,
         episode metrics of the episodes that ended, env log values, timing.
         """
         self.model.eval()
-        st = self.storage
-        st.clear()
-        refresh = getattr(self.model, "refresh_depth_cache", None)
-        if refresh is not None:  # the cached depth features predate the last update
-            self.state = _state_out(refresh(self.state, self.obs["depth"]), self.state)
-        st.set_initial_state(_state_out(self.model.detach_state(self.state), self.state))
+        self.state = self.ppo.start_rollout(self.obs, self.state)
         sums: dict[str, Tensor] = {}
         episode: dict[str, list[Tensor]] = {}
         env_log: dict[str, float] = {}
@@ -219,30 +209,16 @@ class Runner:
 
         for _ in range(self.cfg.num_steps):
             obs = self.obs
-            if self._act_takes_generator:
-                out = self.model.act(obs, self.state, generator=self.action_generator)
-            else:
-                out = self.model.act(obs, self.state)
-            values = self.ppo.values_from_model(self.model.value(obs))
-            st.add_obs(obs)  # before the env may reuse its observation buffers
-            anchor_err = self._anchor_errors(getattr(out, "anchors", None) or {}, obs)
+            out = self.ppo.act(obs, self.state, self.last_done, self.action_generator)
+            anchor_err = self._anchor_errors(out.anchors, obs)
             t0 = time.perf_counter()
             next_obs, rewards, terminated, truncated, extras = self.env.step(out.action)
             env_time += time.perf_counter() - t0
             terminated = terminated.bool()
             truncated = truncated.bool() | extras.get("time_outs", truncated).bool()
             done = terminated | truncated
-            st.add(
-                None,
-                out.action,
-                out.log_prob,
-                out.mean,
-                action_std(out, self.model),
-                values,
-                self._group_rewards(rewards),
-                done,
-                truncated & ~terminated,
-                self.last_done,
+            self.state = self.ppo.process_env_step(
+                self._group_rewards(rewards), done, truncated & ~terminated, out.state
             )
             for k, v in rewards.items():
                 acc(f"reward_group/{k}", v)
@@ -255,17 +231,9 @@ class Runner:
                     episode.setdefault(k, []).append(v.detach().float().reshape(-1))
             for k, v in extras.get("log", {}).items():
                 env_log[k] = float(v)
-            self.state = _state_out(self.model.reset_state(out.state, done), out.state)
             self.obs = next_obs
             self.last_done = done
-        finite = torch.isfinite(st.rewards).all(dim=1).all(dim=0)  # (G,)
-        if not bool(self.dist.all_reduce_sum((~finite).float()).sum() == 0):
-            bad = [g for g, ok in zip(self.value_groups, finite.tolist()) if not ok]
-            raise NonFiniteLossError(
-                f"non-finite rewards in group(s) {', '.join(bad) or '?'} from the env"
-            )
-        last_values = self.ppo.values_from_model(self.model.value(self.obs))
-        self.ppo.compute_advantages(st, last_values)
+        self.ppo.compute_returns(self.obs)
         collect_s = time.perf_counter() - t_start
         stats = {k: float(v) / self.cfg.num_steps for k, v in sums.items()}
         for k, vs in episode.items():
@@ -287,7 +255,7 @@ class Runner:
         self.ppo.actor_frozen = self.iteration < self.critic_warmup_until
         stats.update(self.ppo.update(self.storage, self.generator))
         stats["policy/actor_frozen"] = float(self.ppo.actor_frozen)
-        self.state = _state_out(self.model.detach_state(self.state), self.state)
+        self.state = self.model.detach_state(self.state)
         t2 = time.perf_counter()
         self.iteration += 1
         samples = self.cfg.num_steps * self.num_envs * self.dist.world_size

@@ -3,7 +3,8 @@
 Everything is time-major ``(T, N, ...)``. The recurrent state is kept only for the start of
 the rollout (``state0``, batch-first ``(N, ...)`` tensors); the PPO update replays each env's
 36-step sequence from it, resetting the state wherever ``done_prev`` is set, exactly as the
-collection did.
+collection did. The algorithm fills one :class:`Transition` per step and stores it with
+:meth:`RolloutStorage.add` (the observation goes in earlier, with :meth:`add_obs`).
 """
 
 from __future__ import annotations
@@ -16,12 +17,53 @@ from torch import Tensor
 
 from guide.rl.gae import combine_advantages, compute_gae
 
-__all__ = ["MiniBatch", "RolloutStorage", "index_state"]
+__all__ = ["MiniBatch", "RolloutStorage", "Transition", "index_state"]
 
 
 def index_state(state: Mapping[str, Tensor], env_ids: Tensor) -> dict[str, Tensor]:
     """Select envs ``env_ids (B,)`` from a batch-first recurrent state ``{name: (N, ...)}``."""
     return {k: v.index_select(0, env_ids) for k, v in state.items()}
+
+
+@dataclasses.dataclass
+class Transition:
+    """One policy step of ``N`` envs, filled by the algorithm (``PPO.act`` sets the policy's
+    part, ``PPO.process_env_step`` the env's) and stored with :meth:`RolloutStorage.add`."""
+
+    obs: dict[str, Tensor] | None = None
+    """Observation the action was taken on, ``{key: (N, ...)}``; None when it was already
+    stored with :meth:`RolloutStorage.add_obs` (before ``env.step`` may reuse its buffers)."""
+    actions: Tensor | None = None
+    """``(N, A)`` raw actions taken."""
+    log_probs: Tensor | None = None
+    """``(N,)`` log-probability of ``actions`` under the acting policy."""
+    action_mean: Tensor | None = None
+    """``(N, A)`` mean of the acting policy's Gaussian."""
+    action_std: Tensor | None = None
+    """``(N, A)`` standard deviation of the acting policy's Gaussian."""
+    values: Tensor | None = None
+    """``(N, G)`` critic values of ``obs`` in reward units."""
+    rewards: Tensor | None = None
+    """``(N, G)`` rewards per value group received for this step."""
+    dones: Tensor | None = None
+    """``(N,)`` bool: the episode ended at this step."""
+    time_outs: Tensor | None = None
+    """``(N,)`` bool: ended by truncation only (GAE bootstraps it)."""
+    done_prev: Tensor | None = None
+    """``(N,)`` bool: an episode began at this step (the state was reset before acting)."""
+
+    def missing(self) -> list[str]:
+        """Names of the tensor fields not set yet (``obs`` is optional)."""
+        return [
+            f.name
+            for f in dataclasses.fields(self)
+            if f.name != "obs" and getattr(self, f.name) is None
+        ]
+
+    def clear(self) -> None:
+        """Unset every field (ready for the next step)."""
+        for f in dataclasses.fields(self):
+            setattr(self, f.name, None)
 
 
 @dataclasses.dataclass
@@ -104,7 +146,7 @@ class RolloutStorage:
 
     def add_obs(self, obs: Mapping[str, Tensor]) -> None:
         """Copy the observation of the current step now (before ``env.step`` may reuse its
-        buffers); the following :meth:`add` then passes ``obs=None``."""
+        buffers); the following :meth:`add` then gets a transition with ``obs=None``."""
         if self.step >= self.num_steps:
             raise RuntimeError(f"rollout storage is full ({self.num_steps} steps); call clear()")
         if not self.obs:
@@ -117,53 +159,36 @@ class RolloutStorage:
         for k, v in obs.items():
             self.obs[k][self.step].copy_(v)
 
-    def add(
-        self,
-        obs: Mapping[str, Tensor] | None,
-        actions: Tensor,
-        log_probs: Tensor,
-        action_mean: Tensor,
-        action_std: Tensor,
-        values: Tensor,
-        rewards: Tensor,
-        dones: Tensor,
-        time_outs: Tensor,
-        done_prev: Tensor,
-    ) -> None:
-        """Store one step.
+    def add(self, transition: Transition) -> None:
+        """Store one step (the algorithm's :class:`Transition`, every field but ``obs`` set).
 
-        Args:
-            obs: observation the action was taken on, ``{key: (N, ...)}``; None when it was
-                already stored with :meth:`add_obs`.
-            actions: ``(N, A)``; log_probs ``(N,)``; action_mean / action_std ``(N, A)``.
-            values: ``(N, G)`` critic values of ``obs``.
-            rewards: ``(N, G)`` rewards per group received for this step.
-            dones: ``(N,)`` bool, episode ended at this step.
-            time_outs: ``(N,)`` bool, ended by truncation only (bootstrap).
-            done_prev: ``(N,)`` bool, an episode began at this step (reset before acting).
+        ``transition.obs`` None: the observation was already stored with :meth:`add_obs`.
         """
         if self.step >= self.num_steps:
             raise RuntimeError(f"rollout storage is full ({self.num_steps} steps); call clear()")
+        missing = transition.missing()
+        if missing:
+            raise ValueError(f"transition lacks {', '.join(missing)}")
         t = self.step
-        if obs is not None:
-            self.add_obs(obs)
+        if transition.obs is not None:
+            self.add_obs(transition.obs)
         if self.actions is None:
-            a = actions.shape[-1]
+            a = transition.actions.shape[-1]
             shape = (self.num_steps, self.num_envs, a)
             self.actions = torch.zeros(shape, device=self.device)
             self.action_mean = torch.zeros(shape, device=self.device)
             self.action_std = torch.zeros(shape, device=self.device)
         assert self.actions is not None and self.action_mean is not None
         assert self.action_std is not None
-        self.actions[t].copy_(actions)
-        self.log_probs[t].copy_(log_probs)
-        self.action_mean[t].copy_(action_mean)
-        self.action_std[t].copy_(action_std)
-        self.values[t].copy_(values)
-        self.rewards[t].copy_(rewards)
-        self.dones[t].copy_(dones)
-        self.time_outs[t].copy_(time_outs)
-        self.done_prev[t].copy_(done_prev)
+        self.actions[t].copy_(transition.actions)
+        self.log_probs[t].copy_(transition.log_probs)
+        self.action_mean[t].copy_(transition.action_mean)
+        self.action_std[t].copy_(transition.action_std)
+        self.values[t].copy_(transition.values)
+        self.rewards[t].copy_(transition.rewards)
+        self.dones[t].copy_(transition.dones)
+        self.time_outs[t].copy_(transition.time_outs)
+        self.done_prev[t].copy_(transition.done_prev)
         self.step += 1
 
     def clear(self) -> None:
