@@ -380,12 +380,16 @@ class ActorCritic(Protocol):
     """The recurrent actor-critic API trainers, evaluator and export call
     (``guide.networks.GuideActorCritic``; also a ``torch.nn.Module``).
 
-    The PPO runner also trains a smaller model (the tests' ``TinyPolicy``): it checks whether
-    ``act`` takes ``generator`` and ``evaluate`` takes ``actions``, calls
-    ``refresh_depth_cache`` only where it exists, reads ``log_std``, ``critic`` and
-    ``value_names`` with a fallback and accepts ``estimation_loss`` returning ``(loss, info)``.
-    Every member below is what a full model provides.
+    A model declares what the trainer may rely on (no probing): ``samples_with_generator``
+    (``act`` samples from the ``generator`` it is given, else from torch's global RNG) and
+    ``has_depth_cache`` (``refresh_depth_cache`` is called before each rollout). The state
+    methods return the new state. ``estimation_loss`` may return ``(loss, info)``.
     """
+
+    samples_with_generator: bool
+    """``act`` draws from its ``generator`` argument (exact resume with a seeded generator)."""
+    has_depth_cache: bool
+    """The recurrent state caches depth features; PPO refreshes them before each rollout."""
 
     variant: str
     """Name in ``guide.config.networks.VARIANTS``."""
