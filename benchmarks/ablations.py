@@ -23,8 +23,9 @@ from pathlib import Path
 
 from guide.config.eval import SETTINGS, EvalConfig
 from guide.config.networks import VARIANTS
-from guide.eval.demo import DemoConfig, train
-from guide.eval.report import controller_factory, run_benchmark, write_results
+from guide.eval.report import run_benchmark, write_results
+from guide.workflows.demo import DemoConfig, train
+from guide.workflows.evaluate import controller_factory
 
 ROW_NAMES = {
     "full": "GUIDE (Full)",

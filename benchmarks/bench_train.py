@@ -19,7 +19,7 @@ import torch
 
 from guide.config.base import override
 from guide.config.rl import get_train_config
-from guide.rl.factory import make_runner
+from guide.workflows.factory import make_runner
 
 
 def main() -> None:

@@ -1,5 +1,5 @@
 """One round of accumulated training: resume from models/<preset>-<variant>.pt, train, evaluate,
-and ship (optionally commit) the result only when it scores higher. See guide.rl.accumulate.
+and ship (optionally commit) the result only when it scores higher. See guide.workflows.accumulate.
 
     python scripts/accumulate.py --preset paper --device cuda --minutes 50 --commit   # a GPU session
     python scripts/accumulate.py --preset cpu --minutes 90 --commit  # a CPU round: DAgger + PPO
@@ -12,7 +12,7 @@ import argparse
 import logging
 import sys
 
-from guide.rl.accumulate import Protocol, accumulate
+from guide.workflows.accumulate import Protocol, accumulate
 
 
 def main(argv: list[str] | None = None) -> int:

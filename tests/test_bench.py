@@ -199,7 +199,7 @@ def test_reencode_wrapper_routes_to_the_reference_path():
 
     from guide.bench.actor import synthetic_obs
     from guide.bench.update import ReencodeDepth
-    from guide.rl.factory import build_model
+    from guide.workflows.factory import build_model
 
     cfg = get_train_config("smoke")
     shapes = {

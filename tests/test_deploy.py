@@ -153,7 +153,7 @@ def test_the_shipped_trained_checkpoint_exports(tmp_path):
     ``models/cpu-full.pt`` exports (it did not under a purely absolute 1e-5)."""
     from pathlib import Path
 
-    from guide.rl.checkpoint import load_policy
+    from guide.workflows.factory import load_policy
 
     shipped = Path(__file__).resolve().parents[1] / "models" / "cpu-full.pt"
     if not shipped.is_file():

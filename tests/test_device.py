@@ -14,8 +14,8 @@ import torch
 from guide.config.base import to_dict
 from guide.config.rl import get_train_config
 from guide.envs import make_env
-from guide.rl.checkpoint import atomic_save, load_checkpoint, load_policy
-from guide.rl.factory import build_model, make_runner
+from guide.rl.checkpoint import atomic_save, load_checkpoint
+from guide.workflows.factory import build_model, load_policy, make_runner
 
 pytestmark = pytest.mark.cuda
 

@@ -60,7 +60,7 @@ def test_sr_is_arrival_within_the_radius_unless_the_pose_criterion_is_asked_for(
 
 def test_policy_eval_is_deterministic_and_reports_anchor_errors():
     from guide.config.rl import get_train_config
-    from guide.rl.factory import build_model
+    from guide.workflows.factory import build_model
 
     tcfg = get_train_config("smoke")
     env_cfg = dataclasses.replace(tcfg.env, episode_length_s=2.0)

@@ -13,7 +13,7 @@ from guide.envs import make_env
 from guide.rl.checkpoint import load_checkpoint
 from guide.rl.dagger import DaggerTrainer, actor_parameters
 from guide.rl.estimator import EstimatorTrainer, estimator_parameters
-from guide.rl.factory import build_model
+from guide.workflows.factory import build_model
 from guide.workflows.recipe import run_recipe, stage_env_config
 
 SMOKE = get_train_config("smoke")
@@ -92,7 +92,9 @@ def test_resume_inside_a_stage_is_exact(tmp_path, make):
     resumed = make(cfg)
     resumed.load(load_checkpoint(tmp_path / f"{first.name}.pt"))
     resumed.iterate()
-    for (name, a), b in zip(straight.model.state_dict().items(), resumed.model.state_dict().values()):
+    for (name, a), b in zip(
+        straight.model.state_dict().items(), resumed.model.state_dict().values()
+    ):
         assert torch.equal(a, b), name
 
 

@@ -7,8 +7,9 @@ import json
 
 import torch
 
-from guide.rl.accumulate import Protocol, accumulate
-from guide.rl.checkpoint import load_checkpoint, load_policy, ship_checkpoint
+from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
+from guide.workflows.accumulate import Protocol, accumulate
+from guide.workflows.factory import load_policy
 
 PROTOCOL = Protocol(settings=("cluttered-easy",), episodes=2, layouts=1)
 FAST = {"runner.iterations": 2, "runner.tensorboard": False, "env.episode_length_s": 2.0}
@@ -89,7 +90,7 @@ def test_a_finished_run_can_be_scored_and_committed(tmp_path):
 
 def test_demo_reports_the_shipped_checkpoint_beside_its_own_run(tmp_path):
     from guide.cli.train import main as train_main
-    from guide.eval.demo import DemoConfig, run_demo
+    from guide.workflows.demo import DemoConfig, run_demo
 
     out = tmp_path / "runs"
     assert train_main(["--preset", "smoke", "--out", str(out), "--runner.run-name", "r"]) == 0

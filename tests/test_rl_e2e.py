@@ -10,7 +10,8 @@ import torch
 from guide.cli.train import main as train_main
 from guide.config.base import ConfigError
 from guide.config.rl import TrainConfig
-from guide.rl.checkpoint import CheckpointError, load_checkpoint, load_policy, slim_checkpoint
+from guide.rl.checkpoint import CheckpointError, load_checkpoint, slim_checkpoint
+from guide.workflows.factory import load_policy
 
 
 def test_train_resume_and_load_policy(tmp_path):
@@ -63,7 +64,7 @@ def test_unknown_preset_and_variant_list_valid_ones():
 def test_single_critic_variant_end_to_end():
     from guide.config.base import override
     from guide.config.rl import get_train_config
-    from guide.rl.factory import make_runner
+    from guide.workflows.factory import make_runner
 
     cfg = override(get_train_config("smoke"), {"variant": "single-critic", "runner.num_envs": 2})
     run = make_runner(cfg)
@@ -79,8 +80,8 @@ def test_rollout_after_an_update_replays_exactly():
     (the 7 cached depth features of ``act`` are re-encoded before each rollout)."""
     from guide.config.base import override
     from guide.config.rl import get_train_config
-    from guide.rl.factory import make_runner
     from guide.rl.ppo import _evaluate, gaussian_kl
+    from guide.workflows.factory import make_runner
 
     cfg = override(
         get_train_config("smoke"),

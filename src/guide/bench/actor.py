@@ -1,8 +1,8 @@
 """``actor_ms_per_step``: one ``GuideActorCritic.act`` per policy step, inference mode.
 
-The model is the bench preset's network and variant (``guide.rl.factory.build_model``) in eval
-mode; its inputs are random observations of the env's shapes. The recurrent state comes from
-one earlier ``act`` call, so the depth feature cache is warm and only the newest frame is
+The model is the bench preset's network and variant (``guide.workflows.factory.build_model``)
+in eval mode; its inputs are random observations of the env's shapes. The recurrent state comes
+from one earlier ``act`` call, so the depth feature cache is warm and only the newest frame is
 encoded, as in a rollout. Batch 1 is the robot's case; 2048 a GPU-scale rollout.
 """
 
@@ -37,7 +37,7 @@ def synthetic_obs(
 
 def build_model(ctx: RunContext) -> torch.nn.Module:
     """The preset's ``GuideActorCritic`` for the env's shapes, seeded, on the run's device."""
-    from guide.rl.factory import build_model as factory_build
+    from guide.workflows.factory import build_model as factory_build
 
     assert ctx.obs_shapes is not None, "build an env first (its shapes size the model)"
     with torch.random.fork_rng(devices=[ctx.device] if ctx.device.type == "cuda" else []):

@@ -323,7 +323,7 @@ def machine_info(device: torch.device | str) -> dict[str, Any]:
             cuda_version=torch.version.cuda,
         )
     try:
-        from guide.rl.checkpoint import git_hash
+        from guide.provenance import git_hash
 
         info["git"] = git_hash()
     except Exception:  # git metadata is a nicety, never a failure

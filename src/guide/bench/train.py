@@ -25,7 +25,7 @@ from guide.bench.harness import RunContext, put
 def measure(ctx: RunContext, env: Any, n: int) -> None:
     """Fill ``train_samples_per_s[n]``, ``env_fraction[n]`` and ``iteration_s[n]``."""
     from guide.config.base import override
-    from guide.rl.factory import make_runner
+    from guide.workflows.factory import make_runner
 
     ppo = ctx.train_cfg.ppo
     if ppo.num_mini_batches > n:

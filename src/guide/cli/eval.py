@@ -73,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from tqdm import tqdm
 
-    from guide.eval.report import controller_factory, resolve_settings, run_benchmark, write_results
+    from guide.eval.report import resolve_settings, run_benchmark, write_results
+    from guide.workflows.evaluate import controller_factory
 
     cfg = EvalConfig(
         layouts=args.layouts,

@@ -1,6 +1,6 @@
 """``guide export --checkpoint CKPT --out policy.onnx``: a checkpoint's actor as one ONNX graph.
 
-Loads the policy with ``guide.rl.checkpoint.load_policy``, exports it with
+Loads the policy with ``guide.workflows.factory.load_policy``, exports it with
 :func:`guide.deploy.export_onnx` (recurrent state as explicit inputs / outputs, metadata
 embedded, onnxruntime-vs-torch self-check) and prints a one-line summary. Run the result with
 ``guide.deploy.GuidePolicyRunner``.
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"guide export: no checkpoint at {args.checkpoint}")
     from guide.config.deploy import ExportConfig
     from guide.deploy.export import export_onnx
-    from guide.rl.checkpoint import load_policy
+    from guide.workflows.factory import load_policy
 
     model, cfg = load_policy(args.checkpoint, "cpu")
     meta = export_onnx(

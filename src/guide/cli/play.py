@@ -4,7 +4,7 @@
                [--kind maze|cluttered|empty] [--level L] [--layout-seed S] [--seed S]
 
 The policy is the scripted route follower (an oracle that sees the map and its pose; default),
-random twists, or a trained checkpoint (``guide.rl.checkpoint.load_policy``). The PNG shows the
+random twists, or a trained checkpoint (``guide.workflows.factory.load_policy``). The PNG shows the
 occupancy, the trajectory coloured by time, spawn and goal, and eight depth frames along the way.
 """
 
@@ -50,7 +50,7 @@ def rollout(args: argparse.Namespace) -> dict:
     if args.policy == "checkpoint":
         if not args.checkpoint:
             raise ValueError("--policy checkpoint needs --checkpoint CKPT")
-        from guide.rl.checkpoint import load_policy
+        from guide.workflows.factory import load_policy
 
         policy, train_cfg = load_policy(args.checkpoint, args.device)
         env_cfg = train_cfg.env  # the env the policy was trained in (same observations)

@@ -57,7 +57,7 @@ def resolve_config(argv: list[str]) -> tuple[TrainConfig, argparse.Namespace]:
         base = get_train_config(known.preset)
     elif known.resume is not None:
         from guide.rl.checkpoint import load_checkpoint
-        from guide.rl.factory import config_from_dict
+        from guide.workflows.factory import config_from_dict
 
         base = config_from_dict(load_checkpoint(known.resume)["config"])
     else:
@@ -86,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg, known = resolve_config(argv)
     from guide.rl.checkpoint import check_config, load_checkpoint
     from guide.rl.distributed import init_distributed
-    from guide.rl.factory import default_run_dir, make_runner
     from guide.rl.runner import TrainingStopped
+    from guide.workflows.factory import default_run_dir, make_runner
 
     if cfg.runner.torch_threads > 0:
         torch.set_num_threads(cfg.runner.torch_threads)

@@ -33,7 +33,6 @@ import dataclasses
 import datetime
 import logging
 import os
-import subprocess
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -46,6 +45,7 @@ import guide
 from guide.config.base import ConfigError, to_dict
 from guide.config.deploy import ExportConfig, PolicyRunnerConfig
 from guide.deploy import metadata as md
+from guide.provenance import git_revision
 
 log = logging.getLogger(__name__)
 
@@ -63,31 +63,6 @@ ANCHOR_DOC = {
     "goal": "target estimate [x, y, yaw] in the current body frame (m, m, rad)",
     "spawn": "spawn estimate [x, y, yaw] in the current body frame (m, m, rad)",
 }
-
-
-def git_revision(path: str | os.PathLike[str] | None = None) -> tuple[str, bool]:
-    """``(commit hash, dirty)`` of the git checkout holding ``path`` (default: this package).
-
-    ``dirty`` means tracked files differ from the commit. Returns ``("unknown", False)`` outside
-    a checkout or without git.
-    """
-    where = Path(path) if path is not None else Path(guide.__file__).resolve().parent
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10
-        )
-        if rev.returncode != 0:
-            return "unknown", False
-        status = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=where,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-        return rev.stdout.strip(), bool(status.stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        return "unknown", False
 
 
 def _find_config(cfg: Any, type_name: str, where: str) -> Any:

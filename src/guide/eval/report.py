@@ -1,4 +1,9 @@
-"""Evaluate a checkpoint or a baseline on benchmark settings and write JSON, tables and plots."""
+"""Evaluate a controller on benchmark settings and write JSON, tables and plots.
+
+The controllers come as ``factory(env) -> controller``: the baselines' from
+:func:`baseline_factory`; a checkpoint's from :func:`guide.workflows.evaluate.controller_factory`
+(rebuilding a checkpoint's model is a workflow, a floor above ``guide.eval``).
+"""
 
 from __future__ import annotations
 
@@ -13,10 +18,8 @@ import torch
 from guide.config.eval import SETTINGS, EvalConfig
 from guide.eval.controllers import (
     ClassicalController,
-    DrivenEstimator,
     ExplorerController,
     OracleController,
-    PolicyController,
 )
 from guide.eval.plots import save_episode_animation, save_trajectory_grid
 from guide.eval.runner import evaluate_setting
@@ -59,41 +62,6 @@ def baseline_factory(name: str) -> Callable[[Any], Any]:
     if name == "explorer":
         return lambda env: ExplorerController(env)
     raise ValueError(f"unknown baseline {name!r}; valid baselines: {', '.join(BASELINES)}")
-
-
-def controller_factory(
-    checkpoint: str | None,
-    baseline: str | None,
-    device: str | torch.device,
-    deterministic: bool = True,
-    seed: int = 0,
-    drive: str | None = None,
-) -> tuple[Callable[[Any], Any], Any, str]:
-    """``(factory, env_cfg, row_name)`` for a checkpoint or a baseline.
-
-    Baselines run in the default env config; a checkpoint in the env config it was trained in.
-    ``drive`` (a baseline name, with a checkpoint): the baseline acts and the checkpoint only
-    estimates its anchors (:class:`DrivenEstimator`), which measures the estimator's MTE along
-    the baseline's trajectories.
-    """
-    if (checkpoint is None) == (baseline is None):
-        raise ValueError("give exactly one of --checkpoint or --baseline")
-    if baseline is not None:
-        from guide.config.env import get_env_config
-
-        return baseline_factory(baseline), get_env_config("default"), BASELINE_ROWS[baseline]
-    from guide.rl.checkpoint import load_policy
-
-    driver = baseline_factory(drive) if drive is not None else None
-    model, train_cfg = load_policy(checkpoint, device)
-
-    def factory(env):
-        gen = None if deterministic else torch.Generator(device=env.device).manual_seed(seed)
-        policy = PolicyController(model, env.num_envs, env.device, deterministic, gen)
-        return policy if driver is None else DrivenEstimator(policy, driver(env))
-
-    row = f"GUIDE ({train_cfg.variant})"
-    return factory, train_cfg.env, row if drive is None else f"{row} estimator, {drive} driving"
 
 
 def run_benchmark(

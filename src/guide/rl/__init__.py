@@ -1,7 +1,8 @@
 """Recurrent PPO with Multi-Critic advantages and spatial-anchor supervision.
 
 Sees only the env protocol (``reset`` / ``step`` / ``reward_groups`` / ``obs_shapes``) and the
-actor-critic API of :class:`guide.networks.GuideActorCritic`.
+actor-critic API of :class:`guide.networks.GuideActorCritic`; the supervised stages also use
+the env's privileged teachers (``guide.envs.teachers``, ``guide.envs.explorer``).
 
 - :mod:`guide.rl.storage`: :class:`RolloutStorage` (T x N, whole-sequence mini-batches).
 - :mod:`guide.rl.gae`: :func:`compute_gae` (per group, timeout bootstrap),
@@ -9,12 +10,16 @@ actor-critic API of :class:`guide.networks.GuideActorCritic`.
 - :mod:`guide.rl.ppo`: :class:`PPO` (clipped surrogate, summed value loss, entropy, anchor loss,
   adaptive LR, gradient clip, NaN guard).
 - :mod:`guide.rl.runner`: :class:`Runner` (rollouts, logging, checkpoints, signals).
-- :mod:`guide.rl.checkpoint`: atomic checkpoints, :func:`load_policy` (eval / deploy).
+- :mod:`guide.rl.checkpoint`: the atomic checkpoint format (save, load, check, slim, ship).
 - :mod:`guide.rl.distributed`: torchrun scale-out (:class:`DistContext`).
-- :mod:`guide.rl.factory`: :func:`make_runner` from a ``TrainConfig``.
+- :mod:`guide.rl.stage`, :mod:`guide.rl.estimator`, :mod:`guide.rl.dagger`: the supervised
+  training stages.
+
+What assembles env, model and trainer from a ``TrainConfig`` (``make_runner``) and rebuilds a
+model from a checkpoint (``load_policy``) is a workflow: :mod:`guide.workflows.factory`.
 """
 
-from guide.rl.checkpoint import CheckpointError, load_checkpoint, load_policy, slim_checkpoint
+from guide.rl.checkpoint import CheckpointError, load_checkpoint, slim_checkpoint
 from guide.rl.distributed import DistContext, init_distributed
 from guide.rl.gae import combine_advantages, compute_gae
 from guide.rl.ppo import PPO, NonFiniteLossError
@@ -34,6 +39,5 @@ __all__ = [
     "compute_gae",
     "init_distributed",
     "load_checkpoint",
-    "load_policy",
     "slim_checkpoint",
 ]

@@ -4,14 +4,17 @@ A checkpoint is one ``torch.save`` file readable with ``torch.load(weights_only=
 tensors, numbers, strings, lists and dicts): model and optimizer state, iteration, every RNG
 state (torch CPU / CUDA, the runner's generators, the env's if it has ``state_dict``), the
 runner's carried state (current observation, recurrent state), the resolved config dict, the
-git hash and :data:`FORMAT_VERSION`. It is written to a temporary file beside the target and
-renamed over it (``os.replace``), so a crash never leaves a half-written checkpoint.
+git hash (:func:`guide.provenance.git_hash`) and :data:`FORMAT_VERSION`. It is written to a
+temporary file beside the target and renamed over it (``os.replace``), so a crash never leaves
+a half-written checkpoint.
+
+This module is the file format only: it builds no model. The model of a checkpoint is rebuilt
+by :func:`guide.workflows.factory.load_policy`.
 """
 
 from __future__ import annotations
 
 import os
-import subprocess
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -27,9 +30,7 @@ __all__ = [
     "check_config",
     "check_model",
     "config_diff",
-    "git_hash",
     "load_checkpoint",
-    "load_policy",
     "restore_rng",
     "slim_checkpoint",
 ]
@@ -42,28 +43,6 @@ REQUIRED_KEYS = ("format_version", "iteration", "model", "optimizer", "config", 
 
 class CheckpointError(ValueError):
     """A checkpoint is unreadable, of another format, or does not match this run."""
-
-
-def git_hash(path: str | os.PathLike | None = None) -> str:
-    """``git rev-parse HEAD`` of the repository holding ``path`` (this package by default);
-    ``"+dirty"`` appended when tracked files are modified; ``"unknown"`` outside git."""
-    where = Path(path) if path is not None else Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10
-        )
-        if head.returncode != 0:
-            return "unknown"
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=where,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def atomic_save(obj: Mapping[str, Any], path: str | os.PathLike) -> Path:
@@ -205,8 +184,9 @@ def slim_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     optimizer state, config, git hash and RNG of rank 0, without the per-rank carried state
     (current observations, recurrent state, env state), which dominates at 2,048 envs.
 
-    The copy is what to ship or commit: :func:`load_policy` reads it, and ``--resume`` from it
-    restores weights, optimizer and iteration (the envs restart from ``reset()``)."""
+    The copy is what to ship or commit: :func:`guide.workflows.factory.load_policy` reads it,
+    and ``--resume`` from it restores weights, optimizer and iteration (the envs restart from
+    ``reset()``)."""
     ckpt = load_checkpoint(src)
     ckpt["ranks"] = []
     ckpt.setdefault("meta", {})["slim"] = True
@@ -219,8 +199,9 @@ def ship_checkpoint(
     """Write the shipping form of checkpoint ``src`` (a path or a loaded dict) to ``dst``:
     weights (float16 with ``half``, a quarter of a full checkpoint), value normaliser, config,
     meta, git hash and iteration; no optimizer state, RNG or carried env state. It is what
-    ``models/`` holds: :func:`load_policy` and ``guide eval`` read it, and a run resumed from
-    it keeps the weights and the iteration count but starts a fresh Adam state and fresh envs."""
+    ``models/`` holds: :func:`guide.workflows.factory.load_policy` and ``guide eval`` read it,
+    and a run resumed from it keeps the weights and the iteration count but starts a fresh Adam
+    state and fresh envs."""
     ckpt = dict(load_checkpoint(src) if not isinstance(src, Mapping) else src)
     model = {
         k: (v.half() if half and v.is_floating_point() else v).contiguous()
@@ -244,26 +225,3 @@ def ship_checkpoint(
     if out["learning_rate"] is None:
         del out["learning_rate"]
     return atomic_save(out, dst)
-
-
-def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu"):
-    """Load a trained actor-critic for evaluation or export.
-
-    Returns:
-        ``(model, cfg)``: the ``GuideActorCritic`` in eval mode on ``device`` with the trained
-        weights, and the run's :class:`guide.config.rl.TrainConfig`.
-    """
-    from guide.rl.factory import build_model, config_from_dict
-
-    ckpt = load_checkpoint(path, device)
-    cfg = config_from_dict(ckpt["config"])
-    meta = ckpt.get("meta", {})
-    if "obs_shapes" not in meta or "value_groups" not in meta:
-        raise CheckpointError(f"checkpoint {str(path)!r} lacks obs_shapes / value_groups")
-    obs_shapes = {k: tuple(int(x) for x in v) for k, v in meta["obs_shapes"].items()}
-    model = build_model(cfg, obs_shapes, tuple(meta["value_groups"]))
-    check_model(ckpt["model"], model)
-    model.load_state_dict(ckpt["model"])
-    model.to(device)
-    model.eval()
-    return model, cfg

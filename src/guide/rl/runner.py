@@ -26,6 +26,7 @@ from torch import Tensor, nn
 
 from guide.config.base import ConfigError
 from guide.config.rl import PPOConfig, RunnerConfig
+from guide.provenance import git_hash
 from guide.rl.checkpoint import (
     FORMAT_VERSION,
     CheckpointError,
@@ -33,7 +34,6 @@ from guide.rl.checkpoint import (
     capture_rng,
     check_config,
     check_model,
-    git_hash,
     restore_rng,
 )
 from guide.rl.distributed import DistContext

@@ -24,13 +24,13 @@ from typing import Any
 import torch
 from torch import nn
 
+from guide.provenance import git_hash
 from guide.rl.checkpoint import (
     FORMAT_VERSION,
     CheckpointError,
     atomic_save,
     capture_rng,
     check_model,
-    git_hash,
     restore_rng,
 )
 
@@ -252,6 +252,7 @@ class StageTrainer:
             else:
                 bar = tqdm(total=self.iterations, initial=self.iteration, desc=self.name,
                            unit="it", dynamic_ncols=True)  # fmt: skip
+
         def out_of_budget() -> bool:
             return self.max_time_s > 0 and self.elapsed_s >= self.max_time_s
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import torch
 
-from guide.config.base import to_dict
+from guide.config.base import override, to_dict
 from guide.config.rl import TrainConfig
 
 __all__ = [
@@ -37,6 +37,7 @@ __all__ = [
     "stage_checkpoint_names",
     "stage_env_config",
     "stage_trainers",
+    "with_time_budget",
 ]
 
 log = logging.getLogger(__name__)
@@ -76,6 +77,13 @@ def stage_budgets(cfg: TrainConfig, minutes: float) -> dict[str, float]:
         own = {s: 1.0 for s in own}
     total = sum(own.values())
     return {s: minutes * 60.0 * v / total for s, v in own.items()}
+
+
+def with_time_budget(cfg: TrainConfig, minutes: float) -> TrainConfig:
+    """``cfg`` training for ``minutes`` of wall time in all: each stage's budget field
+    (:data:`STAGE_BUDGETS`) set to its share (:func:`stage_budgets`); a PPO-only config gets
+    ``runner.max_time_s = 60 * minutes``."""
+    return override(cfg, {STAGE_BUDGETS[s]: v for s, v in stage_budgets(cfg, minutes).items()})
 
 
 def run_samples(run_dir: str | Path) -> int:
@@ -121,7 +129,7 @@ def stage_checkpoint_names(cfg: TrainConfig) -> tuple[str, ...]:
 
 
 def _fresh_model(cfg: TrainConfig, env: Any, device: torch.device):
-    from guide.rl.factory import build_model
+    from guide.workflows.factory import build_model
 
     fork = [device] if device.type == "cuda" else []
     with torch.random.fork_rng(devices=fork):
@@ -172,7 +180,7 @@ def stage_trainers(
     Args: as :func:`run_recipe`.
     """
     from guide.rl.checkpoint import CheckpointError, check_config, load_checkpoint
-    from guide.rl.factory import build_env, make_runner
+    from guide.workflows.factory import build_env, make_runner
 
     dev = torch.device(device if device is not None else cfg.runner.device)
     run_dir = Path(run_dir) if run_dir is not None else None

@@ -1,9 +1,16 @@
-"""Build the env, the model and the runner of a :class:`~guide.config.rl.TrainConfig`."""
+"""Build the env, the model and the runner of a :class:`~guide.config.rl.TrainConfig`, and the
+model of a checkpoint.
+
+The one place that assembles the layers below: ``guide.envs`` (the env), ``guide.networks``
+(the actor-critic), ``guide.rl`` (the PPO :class:`~guide.rl.runner.Runner`, the checkpoint
+format). ``guide.rl`` itself sees only the env protocol and the network API.
+"""
 
 from __future__ import annotations
 
 import datetime
 import logging
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -12,10 +19,18 @@ import torch
 
 from guide.config.base import from_dict, to_dict
 from guide.config.rl import TrainConfig
+from guide.rl.checkpoint import CheckpointError, check_model, load_checkpoint
 from guide.rl.distributed import DistContext
 from guide.rl.runner import Runner
 
-__all__ = ["build_env", "build_model", "config_from_dict", "default_run_dir", "make_runner"]
+__all__ = [
+    "build_env",
+    "build_model",
+    "config_from_dict",
+    "default_run_dir",
+    "load_policy",
+    "make_runner",
+]
 
 log = logging.getLogger(__name__)
 
@@ -90,3 +105,31 @@ def make_runner(
         config_dict=to_dict(cfg),
         dist_ctx=ctx,
     )
+
+
+def load_policy(
+    path: str | os.PathLike[str], device: str | torch.device = "cpu"
+) -> tuple[torch.nn.Module, TrainConfig]:
+    """Load a trained actor-critic for evaluation or export (any checkpoint: a run's, a slim or
+    a shipped one, a stage's).
+
+    Returns:
+        ``(model, cfg)``: the ``GuideActorCritic`` in eval mode on ``device`` with the trained
+        weights, and the run's :class:`guide.config.rl.TrainConfig`.
+
+    Raises:
+        CheckpointError: unreadable checkpoint, no ``obs_shapes`` / ``value_groups`` in its
+            meta, or weights of another architecture.
+    """
+    ckpt = load_checkpoint(path, device)
+    cfg = config_from_dict(ckpt["config"])
+    meta = ckpt.get("meta", {})
+    if "obs_shapes" not in meta or "value_groups" not in meta:
+        raise CheckpointError(f"checkpoint {str(path)!r} lacks obs_shapes / value_groups")
+    obs_shapes = {k: tuple(int(x) for x in v) for k, v in meta["obs_shapes"].items()}
+    model = build_model(cfg, obs_shapes, tuple(meta["value_groups"]))
+    check_model(ckpt["model"], model)
+    model.load_state_dict(ckpt["model"])
+    model.to(device)
+    model.eval()
+    return model, cfg

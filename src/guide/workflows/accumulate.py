@@ -34,13 +34,14 @@ import json
 import logging
 import os
 import shutil
-import subprocess
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from guide.provenance import git
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +89,8 @@ class RoundResult:
 
 def _evaluate(path: Path, protocol: Protocol, device: str, plots: Path | None = None) -> dict:
     from guide.config.eval import EvalConfig
-    from guide.eval.report import controller_factory, run_benchmark
+    from guide.eval.report import run_benchmark
+    from guide.workflows.evaluate import controller_factory
 
     cfg = EvalConfig(
         layouts=protocol.layouts,
@@ -104,12 +106,6 @@ def _evaluate(path: Path, protocol: Protocol, device: str, plots: Path | None = 
 
 def _score(metrics: Mapping[str, Mapping[str, Any]]) -> float:
     return float(sum(m["sr"] for m in metrics.values()) / max(len(metrics), 1))
-
-
-def _git(*args: str, cwd: Path) -> str:
-    return subprocess.run(
-        ["git", *args], cwd=cwd, check=True, capture_output=True, text=True
-    ).stdout.strip()
 
 
 def _curve_points(
@@ -141,7 +137,7 @@ def _train_ppo(cfg, shipped_pt: Path, device: str) -> tuple[Path, list[dict], Pa
     """A PPO-only round: resume the shipped checkpoint (weights, value normaliser, iteration;
     fresh Adam and envs) or start from scratch."""
     from guide.rl.checkpoint import load_checkpoint
-    from guide.rl.factory import default_run_dir, make_runner
+    from guide.workflows.factory import default_run_dir, make_runner
 
     runner = make_runner(cfg, default_run_dir(cfg))
     if shipped_pt.is_file():
@@ -163,22 +159,17 @@ def _train_stages(
 ) -> tuple[Path, list[dict], Path]:
     """A staged round: from the shipped weights, the preset's stages after ``estimator`` (the
     estimator is trained already) unless ``stages`` names them; from scratch, all of them.
-    ``minutes`` is split over the stages as :func:`guide.workflows.recipe.stage_budgets`."""
-    import dataclasses
-
-    from guide.config.base import override
+    ``minutes`` is split over the stages (:func:`guide.workflows.recipe.with_time_budget`)."""
     from guide.rl.checkpoint import load_checkpoint
-    from guide.rl.factory import default_run_dir
-    from guide.workflows.recipe import STAGE_BUDGETS, run_recipe, stage_budgets
+    from guide.workflows.factory import default_run_dir
+    from guide.workflows.recipe import run_recipe, with_time_budget
 
     init = None
     if shipped_pt.is_file():
         log.info("continuing the shipped %s", shipped_pt)
         init = load_checkpoint(shipped_pt, device)["model"]
         stages = stages or tuple(s for s in cfg.stages if s != "estimator") or cfg.stages
-    cfg = dataclasses.replace(cfg, stages=tuple(stages or cfg.stages))
-    budgets = stage_budgets(cfg, minutes)
-    cfg = override(cfg, {STAGE_BUDGETS[s]: v for s, v in budgets.items()})
+    cfg = with_time_budget(dataclasses.replace(cfg, stages=tuple(stages or cfg.stages)), minutes)
     run_dir = default_run_dir(cfg)
     result = run_recipe(cfg, run_dir, device, init_weights=init)
     if result.checkpoint is None:
@@ -224,7 +215,7 @@ def accumulate(
     from guide.config.rl import get_train_config
     from guide.eval.report import write_results
     from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
-    from guide.workflows.recipe import run_samples
+    from guide.workflows.recipe import run_samples, with_time_budget
 
     protocol = protocol or Protocol()
     models = Path(models_dir)
@@ -248,9 +239,8 @@ def accumulate(
             "runner.out": str(out),
         }
         if tuple(cfg.stages) == ("ppo",):
-            over["runner.max_time_s"] = minutes * 60.0
-        over.update(overrides or {})
-        cfg = override(cfg, over)
+            cfg = with_time_budget(cfg, minutes)  # staged rounds split it in _train_stages
+        cfg = override(cfg, {**over, **(overrides or {})})
         if tuple(cfg.stages) == ("ppo",):
             candidate, history, run_dir = _train_ppo(cfg, shipped_pt, device)
         else:
@@ -336,10 +326,10 @@ def accumulate(
             shutil.copyfile(png, dst)
             files.append(dst)
         if commit:
-            root = Path(_git("rev-parse", "--show-toplevel", cwd=models))
+            root = Path(git("rev-parse", "--show-toplevel", cwd=models))
             rel = [str(f.resolve().relative_to(root)) for f in files]
-            _git("add", *rel, cwd=root)
-            _git(
+            git("add", *rel, cwd=root)
+            git(
                 "commit",
                 "-m",
                 f"models: {name} scores {score:.1f} % SR "

@@ -15,7 +15,6 @@ import dataclasses
 import json
 import logging
 import platform
-import subprocess
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,7 +24,9 @@ import torch
 
 from guide.config.eval import EvalConfig
 from guide.eval.plots import save_learning_curve
-from guide.eval.report import controller_factory, run_benchmark, write_results
+from guide.eval.report import run_benchmark, write_results
+from guide.provenance import git_hash
+from guide.workflows.evaluate import controller_factory
 
 log = logging.getLogger(__name__)
 
@@ -65,35 +66,22 @@ class DemoConfig:
     baselines: bool = True
     """Also evaluate the oracle, explorer and classical baselines on the same suite."""
     shipped: str = "auto"
-    """Also evaluate this shipped checkpoint (``models/``, see ``guide.rl.accumulate``) on the
-    same suite, as the reference of what longer training reaches; ``"auto"`` =
+    """Also evaluate this shipped checkpoint (``models/``, see ``guide.workflows.accumulate``)
+    on the same suite, as the reference of what longer training reaches; ``"auto"`` =
     ``models/<preset>-<variant>.pt`` of this checkout when it exists, ``""`` = none."""
     threads: int = 0
     """torch threads; 0 = torch's default (all cores)."""
 
 
-def _git_hash() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            cwd=Path(__file__).resolve().parent,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
-    """Train the preset's recipe for ``cfg.minutes`` in total (split over its stages as
-    :func:`stage_budgets`); returns the final checkpoint and the per-iteration statistics
-    of every stage (each row tagged with its ``stage``)."""
+    """Train the preset's recipe for ``cfg.minutes`` in total (split over its stages by
+    :func:`~guide.workflows.recipe.with_time_budget`); returns the final checkpoint and the
+    per-iteration statistics of every stage (each row tagged with its ``stage``)."""
     from guide.config.base import override
     from guide.config.rl import get_train_config
-    from guide.workflows.recipe import STAGE_BUDGETS, run_recipe, stage_budgets
+    from guide.workflows.recipe import run_recipe, with_time_budget
 
-    tcfg = get_train_config(cfg.preset)
+    tcfg = with_time_budget(get_train_config(cfg.preset), cfg.minutes)
     overrides: dict[str, Any] = {
         "variant": cfg.variant,
         "seed": cfg.seed,
@@ -102,16 +90,12 @@ def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
         "runner.run_name": "run",
         "runner.save_interval": 10,
     }
-    for stage, seconds in stage_budgets(tcfg, cfg.minutes).items():
-        overrides[STAGE_BUDGETS[stage]] = seconds
     if cfg.num_envs:
         overrides["runner.num_envs"] = cfg.num_envs
     tcfg = override(tcfg, overrides)
     device = torch.device(tcfg.runner.device if torch.cuda.is_available() else "cpu")
     result = run_recipe(tcfg, out / "run", device)
-    history = [
-        {**row, "stage": stage} for stage, rows in result.history.items() for row in rows
-    ]
+    history = [{**row, "stage": stage} for stage, rows in result.history.items() for row in rows]
     return Path(result.checkpoint), history
 
 
@@ -124,7 +108,7 @@ def shipped_checkpoint(cfg: DemoConfig) -> Path | None:
         if not path.is_file():
             raise FileNotFoundError(f"shipped checkpoint {cfg.shipped!r} does not exist")
         return path
-    root = Path(__file__).resolve().parents[3]  # src/guide/eval/demo.py -> the checkout
+    root = Path(__file__).resolve().parents[3]  # src/guide/workflows/demo.py -> the checkout
     path = root / "models" / f"{cfg.preset}-{cfg.variant}.pt"
     return path if path.is_file() else None
 
@@ -194,7 +178,7 @@ def run_demo(cfg: DemoConfig) -> Path:
         )
     eval_s = time.perf_counter() - t1
     meta = {
-        "git": _git_hash(),
+        "git": git_hash(short=True),
         "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
         "torch": torch.__version__,
         "train_minutes": train_s / 60.0,
