@@ -289,6 +289,28 @@ def test_fixed_episodes_run_in_order_then_idle():
     assert math.isclose(float(env.world.tile_levels.max()), 0.0)
 
 
+def test_fixed_episode_api_truncate_next_step_and_read_only_state():
+    eps = [empty_episode((3.0, 6.0, 0.0), (8.0 + k, 6.0, 0.0)) for k in range(3)]
+    env = make_env("smoke", num_envs=2, seed=0, episodes=eps)
+    assert env.episode_specs == tuple(eps) and make_env("smoke", num_envs=1).episode_specs == ()
+    env.step(torch.zeros(2, 3))
+    env.truncate_next_step(torch.tensor([False, True]))
+    _, _, term, trunc, extras = env.step(torch.zeros(2, 3))
+    assert trunc.tolist() == [False, True] and not bool(term.any())
+    assert extras["episode"]["episode_index"].tolist() == [1.0]
+    assert extras["episode"]["timeout"].tolist() == [1.0]
+    assert env.episode_index.tolist() == [0, 2] and int(env.episode_steps[1]) == 0
+    with pytest.raises(ValueError, match="bool"):
+        env.truncate_next_step(torch.tensor([0, 1]))
+    # the privileged state is a read-only view of env.state; checkpoint keys as before
+    assert env.base_pos_w is env.state.base_pos_w
+    assert env.tile.data_ptr() == env.collision.env_tile.data_ptr()  # shared, written in place
+    with pytest.raises(AttributeError, match="read-only"):
+        env.cmd = torch.zeros(2, 3)
+    keys = list(env.state.tensors())
+    assert len(keys) == 34 and {"_prev_xy_l", "_success", "tile", "last_collided"} <= set(keys)
+
+
 def test_state_dict_resumes_bit_for_bit(tmp_path):
     env = make_env("smoke", num_envs=3, seed=2, episode_length_s=1.5)
     env.reset()

@@ -10,9 +10,11 @@ spawn-goal geodesic distances while the recent success rate is high.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 
-from guide.config.env import CurriculumConfig
+from guide.config.env import CurriculumConfig, EnvConfig
 
 
 def maze_columns(cfg: CurriculumConfig) -> list[bool]:
@@ -151,3 +153,40 @@ class GoalCurriculum:
         self._count = int(state["count"])
         self._successes = int(state["successes"])
         self.last_rate = float(state["last_rate"])
+
+
+def curriculum_layouts(cfg: EnvConfig, seed: int) -> list[Any]:
+    """The layouts of the curriculum's tile grid, row-major (row = level, column = kind and
+    variant): ``terrain_levels * terrain_columns`` tiles from the run ``seed``."""
+    from guide.envs.world import make_layout, tile_seed
+
+    c = cfg.curriculum
+    kinds = ["maze" if m else "cluttered" for m in maze_columns(c)]
+    return [
+        make_layout(
+            kinds[col],
+            level_of_row(row, c.terrain_levels),
+            tile_seed(seed, row, col, c.terrain_columns),
+            cfg.terrain,
+        )
+        for row in range(c.terrain_levels)
+        for col in range(c.terrain_columns)
+    ]
+
+
+def curriculum_log(
+    levels: torch.Tensor, maze: torch.Tensor, goal: GoalCurriculum, **extra: float
+) -> dict[str, float]:
+    """Logger scalars of the curricula: the mean terrain level of the envs' tiles
+    (``levels (N,)`` in [0, 1]) overall and per kind (``maze (N,)`` bool), the goal range's
+    upper end [m] and last success rate; ``extra`` scalars come after the goal's."""
+    out = {
+        "curriculum/terrain_level": float(levels.mean()),
+        "curriculum/goal_distance_max": goal.high,
+        "curriculum/goal_success_rate": goal.last_rate,
+        **extra,
+    }
+    for name, mask in (("maze", maze), ("cluttered", ~maze)):
+        if bool(mask.any()):
+            out[f"curriculum/terrain_level_{name}"] = float(levels[mask].mean())
+    return out

@@ -11,8 +11,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
 
 #: Layout kinds an episode may name; ``"empty"`` is a walled tile without obstacles.
 EPISODE_KINDS: tuple[str, ...] = ("maze", "cluttered", "empty")
@@ -91,3 +95,89 @@ def sample_episodes(
                 )
             )
     return out
+
+
+class EpisodeSchedule:
+    """The queue of a fixed-episode run: each env that starts an episode takes the next one.
+
+    After a full reset env ``i`` plays episode ``i``; an env whose episode ends takes the next
+    unplayed one, or goes idle (``active`` False, ``episode_index`` -1) when none is left.
+
+    Args:
+        episodes: the :class:`EpisodeSpec` list (at least one).
+        terrain_cfg: the env's ``TerrainConfig`` (layouts are built once per distinct
+            ``layout_key``, in first-seen order; ``layouts[tile_of[k]]`` is episode ``k``'s).
+
+    Raises:
+        ValueError: no episodes, an entry that is not an ``EpisodeSpec``, or a spawn / goal
+            outside its tile or in an obstacle.
+    """
+
+    def __init__(self, episodes: Sequence[EpisodeSpec], terrain_cfg: Any) -> None:
+        from guide.envs.world import unique_layouts
+
+        episodes = list(episodes)
+        if not episodes:
+            raise ValueError("set_episodes needs at least one EpisodeSpec")
+        for k, ep in enumerate(episodes):
+            if not isinstance(ep, EpisodeSpec):
+                raise ValueError(f"episodes[{k}] is a {type(ep).__name__}, not an EpisodeSpec")
+        layouts, index = unique_layouts([ep.layout_key for ep in episodes], terrain_cfg)
+        for k, ep in enumerate(episodes):
+            for name in ("spawn", "goal"):
+                xy = np.asarray(getattr(ep, name)[:2])
+                lay = layouts[index[ep.layout_key]]
+                if np.any(xy < 0) or np.any(xy >= lay.size) or lay.lookup(lay.occupancy, xy):
+                    raise ValueError(
+                        f"episodes[{k}].{name} {tuple(xy)} is outside the tile or in an obstacle"
+                    )
+        self.episodes: tuple[EpisodeSpec, ...] = tuple(episodes)
+        self.layouts = layouts
+        self.tile_of: list[int] = [index[ep.layout_key] for ep in episodes]
+        """Tile (index into ``layouts``) of each episode."""
+        self.next = 0
+        """Index of the next episode to hand out."""
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def goals_xy(self) -> np.ndarray:
+        """``(E, 2)`` tile-local goal positions of the episodes [m]."""
+        return np.array([ep.goal[:2] for ep in self.episodes])
+
+    def assign(self, ids: torch.Tensor, state: Any) -> None:
+        """Hand the next episodes to envs ``ids (M,)``: writes ``state.episode_index``,
+        ``active`` and ``tile`` in place (idle envs keep their tile and last spawn)."""
+        import torch
+
+        dev = state.tile.device
+        nxt = self.next + torch.arange(ids.numel())
+        have = nxt < len(self.episodes)
+        self.next += int(have.sum())
+        ep_idx = torch.where(have, nxt, torch.full_like(nxt, -1)).to(dev)
+        state.episode_index[ids] = ep_idx
+        state.active[ids] = have.to(dev)
+        tiles = [
+            self.tile_of[int(e)] if e >= 0 else int(state.tile[i])
+            for i, e in zip(ids.tolist(), ep_idx.tolist())
+        ]
+        state.tile[ids] = torch.tensor(tiles, dtype=torch.long, device=dev)
+
+    def poses(
+        self, ids: torch.Tensor, state: Any
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Goal ids ``(M,)`` (the episode indices) and tile-local spawn / goal poses ``(M, 3)``
+        of envs ``ids`` after :meth:`assign`; an idle env stands at its last spawn with the
+        goal there."""
+        import torch
+
+        dev = state.tile.device
+        spawn = state.spawn_l[ids].clone()
+        goal = spawn.clone()
+        goal_ids = state.goal_id[ids].clone()
+        for k, e in enumerate(state.episode_index[ids].tolist()):
+            if e >= 0:
+                spawn[k] = torch.tensor(self.episodes[e].spawn, device=dev)
+                goal[k] = torch.tensor(self.episodes[e].goal, device=dev)
+                goal_ids[k] = e
+        return goal_ids, spawn, goal

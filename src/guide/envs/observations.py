@@ -1,4 +1,5 @@
-"""Observation terms of NavEnv as pure batched functions (no env state, no Python loops).
+"""Observations of NavEnv: pure batched terms (no env state, no Python loops) and the
+:class:`ObservationBuilder` that assembles the observation dict (actor and critic groups).
 
 Frames: ``_w`` world, ``_l`` tile-local (world minus the tile's corner), ``_b`` body (x forward,
 y left). Poses are ``[x, y, yaw]`` with yaw counter-clockwise from +x [m, m, rad].
@@ -7,8 +8,14 @@ y left). Poses are ``[x, y, yaw]`` with yaw counter-clockwise from +x [m, m, rad
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import torch
+
+if TYPE_CHECKING:
+    from guide.config.env import EnvConfig
+    from guide.envs.state import EpisodeState
 
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
@@ -189,3 +196,119 @@ CRITIC_VEC_SLICES: dict[str, tuple[int, int]] = {
     "contacts": (62, 66),
 }
 CRITIC_VEC_DIM = 66
+
+
+def observation_shapes(cfg: EnvConfig) -> dict[str, tuple[int, ...]]:
+    """``NavEnv.obs_shapes``: {key: shape without N} of the observations under ``cfg``."""
+    from guide.robot.backend import PROPRIO_DIM
+
+    cam = cfg.camera
+    return {
+        "prop_low": (cfg.prop_low_frames, PROPRIO_DIM),
+        "prop_high": (cfg.prop_high_frames, PROPRIO_DIM),
+        "depth": (cfg.depth_frames, cam.out_height, cam.out_width),
+        "goal0": (3,),
+        "critic_vec": (CRITIC_VEC_DIM,),
+        "critic_maps": (2, cfg.terrain.critic_map_size, cfg.terrain.critic_map_size),
+        "vel_b": (3,),
+        "goal_b": (3,),
+        "spawn_b": (3,),
+    }
+
+
+Reachable = Callable[[torch.Tensor, torch.Tensor, "torch.Tensor | None"], torch.Tensor]
+"""``reachable(xy_l (M, 2), d_euc (M,), ids (M,) | None) -> (M,) bool`` (``I_reach``)."""
+
+
+class ObservationBuilder:
+    """Assembles NavEnv's observation dict from its episode state.
+
+    Actor: ``prop_low (N, 10, 46)`` / ``prop_high (N, 20, 46)`` proprio histories, ``depth
+    (N, 8, 30, 43)`` history, ``goal0 (N, 3)``; critic: ``critic_vec (N, 66)``, ``critic_maps
+    (N, 2, 60, 60)`` (the tile's critic map, the explored map); anchors: ``vel_b``, ``goal_b``,
+    ``spawn_b`` (N, 3). Histories are newest-last; a reset env's are its first frame repeated.
+
+    Args:
+        cfg: the env config.
+        world: the env's ``TerrainWorld`` (tile frames and critic maps).
+    """
+
+    def __init__(self, cfg: EnvConfig, world: Any) -> None:
+        self.cfg = cfg
+        self.world = world
+        self.shapes = observation_shapes(cfg)
+
+    def render(self, renderer: Any, noise: Any, state: EpisodeState) -> torch.Tensor:
+        """``(N, 30, 43)`` preprocessed depth at the base poses (zeros without a renderer)."""
+        from guide.sensors import preprocess_depth
+
+        if renderer is not None:
+            depth_m = renderer.render(state.base_pos_w, state.base_rot_w, state.tile)
+            return preprocess_depth(depth_m, self.cfg.camera, noise)
+        n = state.tile.shape[0]
+        return torch.zeros((n, *self.shapes["depth"][1:]), device=state.tile.device)
+
+    def build(
+        self,
+        state: EpisodeState,
+        depth: torch.Tensor,
+        frames: torch.Tensor | None,
+        first_frame: torch.Tensor | None,
+        reset_ids: torch.Tensor,
+        prev: dict[str, torch.Tensor],
+        reachable: Reachable,
+    ) -> dict[str, torch.Tensor]:
+        """The observation dict after a step, or after a full reset.
+
+        Args:
+            state: the env state (base already placed; read only).
+            depth: ``(N, 30, 43)`` this step's preprocessed depth (:meth:`render`).
+            frames: ``(N, 20, 46)`` the step's proprio frames, or None after a full reset.
+            first_frame: ``(N, 46)`` the current frame without stepping (a reset's history
+                filler); needed after a full reset or when ``reset_ids`` is not empty.
+            reset_ids: ``(M,)`` envs reset in this step (fresh, repeated histories).
+            prev: the previous observations (histories to push onto; unused on a full reset).
+            reachable: ``I_reach`` of envs (recomputed for all on a full reset, else for the
+                reset envs; the others keep ``state.reachable`` of the step).
+        """
+        cfg = self.cfg
+        if frames is None:  # full reset: every history is the first frame repeated
+            prop_low = first_frame[:, None].repeat(1, cfg.prop_low_frames, 1)
+            prop_high = first_frame[:, None].repeat(1, cfg.prop_high_frames, 1)
+            depth_hist = depth[:, None].repeat(1, cfg.depth_frames, 1, 1)
+        else:
+            prop_high = frames[:, -cfg.prop_high_frames :].clone()
+            prop_low = push_frame(prev["prop_low"], frames[:, -1])
+            depth_hist = push_frame(prev["depth"], depth)
+            if reset_ids.numel():
+                f = first_frame[reset_ids, None]
+                prop_low[reset_ids] = f.expand(-1, cfg.prop_low_frames, -1)
+                prop_high[reset_ids] = f.expand(-1, cfg.prop_high_frames, -1)
+                depth_hist[reset_ids] = depth[reset_ids, None].expand(-1, cfg.depth_frames, -1, -1)
+        s = state
+        xy_l = self.world.to_tile(s.tile, s.base_pos_w[:, :2])
+        goal_b = relative_pose(s.goal_l[:, :2], s.goal_l[:, 2], xy_l, s.base_yaw)
+        spawn_b = relative_pose(s.spawn_l[:, :2], s.spawn_l[:, 2], xy_l, s.base_yaw)
+        if frames is None:
+            reach = reachable(xy_l, torch.linalg.vector_norm(goal_b[:, :2], dim=-1), None)
+        else:  # unchanged since the step's progress except for the envs that were just reset
+            reach = s.reachable.clone()
+            if reset_ids.numel():
+                d = torch.linalg.vector_norm(goal_b[reset_ids, :2], dim=-1)
+                reach[reset_ids] = reachable(xy_l[reset_ids], d, reset_ids)
+        critic_vec = critic_vector(
+            prop_low[:, -1], s.lin_vel_b, reach, goal_b, spawn_b, s.a_max, s.da_max,
+            s.foot_contacts,
+        )  # fmt: skip
+        maps = torch.stack([self.world.critic_maps[s.tile], s.explored], dim=1)
+        return {
+            "prop_low": prop_low,
+            "prop_high": prop_high,
+            "depth": depth_hist,
+            "goal0": s.goal0.clone(),
+            "critic_vec": critic_vec,
+            "critic_maps": maps,
+            "vel_b": s.lin_vel_b.clone(),
+            "goal_b": goal_b,
+            "spawn_b": spawn_b,
+        }

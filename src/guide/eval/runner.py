@@ -54,11 +54,6 @@ def setting_episodes(setting: EvalSetting, cfg: EvalConfig, terrain_cfg=None) ->
     return eps[: cfg.episodes]
 
 
-def _end_next_step(env, mask: torch.Tensor) -> None:
-    """Make the envs in ``mask`` time out at their next step (deployment-mode halts)."""
-    env.episode_steps[mask] = env.max_episode_steps - 1
-
-
 def run_episodes(
     env,
     controller,
@@ -125,7 +120,7 @@ def run_episodes(
             halted |= newly
             action = torch.where(halted[:, None], torch.zeros_like(action), action)
             if bool(newly.any()):
-                _end_next_step(env, newly)
+                env.truncate_next_step(newly)  # the halted robot times out at the next step
         rec = (active & (ep_idx >= 0) & (ep_idx < record)).nonzero().flatten().tolist()
         for i in rec:
             e = int(ep_idx[i])
@@ -181,7 +176,7 @@ def run_episodes(
     log_ = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
     order = np.argsort(log_.pop("index"), kind="stable")
     log_ = {k: v[order] for k, v in log_.items()}
-    episodes = env._episodes
+    episodes = env.episode_specs
     keys = {k: j for j, k in enumerate(dict.fromkeys(ep.layout_key for ep in episodes))}
     log_["layout"] = np.array([keys[episodes[i].layout_key] for i in range(total)])
     samples = []

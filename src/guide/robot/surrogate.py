@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import NamedTuple
 
 import torch
 
@@ -337,6 +338,27 @@ class SurrogateLocomotion:
         tau = -(jac * f).sum(-2) * share[..., None]  # (..., 4, 3)
         return tau.reshape(*q.shape)
 
+    def _hit_envs(self, xy: torch.Tensor, yaw: torch.Tensor, vel_w: torch.Tensor) -> torch.Tensor:
+        """``(H,)`` long envs whose footprint, on the free motion ``xy (N, K, 2)``, ``yaw
+        (N, K)``, is in an obstacle at the end of some 50 Hz block. Broad phase: only envs
+        nearer an obstacle than the footprint radius plus their travel ``|vel_w (N, K, 2)| dt``
+        (plus two cells) are tested."""
+        c, kk = self.cfg, self.substeps
+        travel = torch.linalg.vector_norm(vel_w, dim=-1).sum(1) * self.dt
+        margin = self._footprint_radius + travel + 2 * self.collision.resolution
+        risky = torch.nonzero(self.collision.clearance(self.xy[:, None])[:, 0] < margin)[:, 0]
+        if not risky.numel():
+            return risky
+        ends = slice(c.control_decimation - 1, kk, c.control_decimation)
+        ry = yaw[risky, ends]  # (R, B) pose at every block end
+        cr, sr = torch.cos(ry)[..., None], torch.sin(ry)[..., None]
+        pts = self._footprint_b
+        pxy = xy[risky, ends]
+        px = pxy[..., None, 0] + cr * pts[:, 0] - sr * pts[:, 1]
+        py = pxy[..., None, 1] + sr * pts[:, 0] + cr * pts[:, 1]
+        hit = self.collision.occupied(torch.stack([px, py], -1), risky).flatten(1).any(1)
+        return risky[hit]
+
     def _collide(
         self,
         ids: torch.Tensor,
@@ -356,91 +378,122 @@ class SurrogateLocomotion:
         Returns ``(v_lag (M,K,3), twist (M,K,3), xy (M,K,2), yaw (M,K), collided (M,),
         fell (M,))``.
         """
-        c = self.cfg
-        dt, kk, dec = self.dt, self.substeps, c.control_decimation
-        dev = self.device
-        v = self.v_lag[ids]
-        xy = self.xy[ids]
-        yaw = self.yaw[ids]
-        a = self.lag_a[ids]
-        step = self.acc_lim[ids] * dt
+        dt, dec = self.dt, self.cfg.control_decimation
+        v, xy, yaw = self.v_lag[ids], self.xy[ids], self.yaw[ids]
+        a, step = self.lag_a[ids], self.acc_lim[ids] * dt
         tgt = target[ids]
         ou = ou_traj[ids] * moving[ids, None, None]
         tiles = self.collision.env_tile[ids]
-        m = ids.shape[0]
-        rows = torch.arange(m, device=dev)
-        pts = self._footprint_b  # (P, 2)
-        trans_x = torch.tensor([1.0, 1.0, 0.0, 0.0], device=dev)  # full, x-only, y-only, none
-        trans_y = torch.tensor([1.0, 0.0, 1.0, 0.0], device=dev)
-        t_idx = {"full": 0, "slide1": 1, "slide2": 2, "none": 3}
-        cand_t = torch.tensor([t_idx[t] for t in _CAND_TRANS], device=dev)
-        cand_r = torch.tensor([0 if r else 1 for r in _CAND_ROT], device=dev)
-        rot_keep = torch.tensor(_CAND_ROT, device=dev, dtype=torch.float32)
+        cand = _candidates(self.device)
         out_v, out_tw, out_xy, out_yaw = [], [], [], []
-        collided = torch.zeros(m, dtype=torch.bool, device=dev)
-        fell = torch.zeros(m, dtype=torch.bool, device=dev)
-        for b in range(kk // dec):
-            sl = slice(b * dec, (b + 1) * dec)
-            v_blk = self._lag(v, tgt, a, step, dec)  # (M, D, 3)
-            tw = v_blk + ou[:, sl]
-            yaw_blk = yaw[:, None] + torch.cumsum(tw[..., 2] * dt, dim=1)
-            yaw_prev = torch.cat([yaw[:, None], yaw_blk[:, :-1]], dim=1)
-            vel_w = _vel_w_of(tw, yaw_prev) * dt  # (M, D, 2) displacement per sub-step
-            dxy, dyaw = vel_w.sum(1), yaw_blk[:, -1] - yaw  # (M, 2), (M,)
-            x_first = dxy[:, 0].abs() >= dxy[:, 1].abs()
-            kx = torch.where(x_first[:, None], trans_x, trans_x[[0, 2, 1, 3]])  # (M, 4)
-            ky = torch.where(x_first[:, None], trans_y, trans_y[[0, 2, 1, 3]])
-            # footprint at the end pose of the 4 translations x 2 rotations
-            yaws = torch.stack([yaw + dyaw, yaw], -1)  # (M, 2)
-            cy, sy = torch.cos(yaws)[..., None], torch.sin(yaws)[..., None]
-            rot_pts = torch.stack(
-                [cy * pts[:, 0] - sy * pts[:, 1], sy * pts[:, 0] + cy * pts[:, 1]], -1
+        collided = torch.zeros(ids.shape[0], dtype=torch.bool, device=self.device)
+        fell = torch.zeros(ids.shape[0], dtype=torch.bool, device=self.device)
+        for b in range(self.substeps // dec):
+            ou_blk = ou[:, b * dec : (b + 1) * dec]
+            v_blk, tw, yaw_prev, vel_w, dxy, dyaw = self._propose_block(
+                v, tgt, a, step, ou_blk, yaw
             )
-            ends = xy[:, None] + torch.stack([kx * dxy[:, :1], ky * dxy[:, 1:]], -1)  # (M, 4, 2)
-            world = ends[:, None, :, None] + rot_pts[:, :, None]  # (M, 2, 4, P, 2)
-            hit = self.collision.occupied_in_tiles(world, tiles).any(-1)  # (M, 2, 4)
-            free = ~hit[:, cand_r, cand_t]  # (M, 8) in order of preference
-            free[:, -1] = True  # standing still is always possible
-            choice = torch.argmax(free.to(torch.int8), dim=1)
-            keep = torch.stack(
-                [
-                    kx[rows, cand_t[choice]],
-                    ky[rows, cand_t[choice]],
-                    rot_keep[choice],
-                ],
-                -1,
-            )  # (M, 3) 1 = kept, 0 = blocked
+            keep, choice, hit = self._choose_block(cand, xy, yaw, dxy, dyaw, tiles)
             moved = torch.cat([dxy, dyaw[:, None]], -1) != 0
             blocked = (1 - keep) * moved
             collided |= (choice != 0) | hit[:, 1, 3]
             vel_end = vel_w[:, -1] / dt  # world planar velocity at the block's end
-            fell |= torch.linalg.vector_norm(vel_end * blocked[:, :2], dim=-1) > c.fall_impact_speed
-            # the executed block: blocked world components removed
-            vel_w = vel_w * keep[:, None, :2]
-            yaw_blk = yaw[:, None] + torch.cumsum(tw[..., 2] * keep[:, None, 2] * dt, dim=1)
-            xy_blk = xy[:, None] + torch.cumsum(vel_w, dim=1)
-            tw_h = _heading_of(vel_w / dt, yaw_prev)
-            tw = torch.cat([tw_h, (tw[..., 2] * keep[:, None, 2])[..., None]], -1)
-            # controller state at the block's end loses the blocked components too
-            v_end = v_blk[:, -1]
-            v_w = _vel_w_of(v_end, yaw_blk[:, -1]) * keep[:, :2]
-            v = torch.cat([_heading_of(v_w, yaw_blk[:, -1]), v_end[:, 2:] * keep[:, 2:]], -1)
-            v_blk = torch.cat([v_blk[:, :-1], v[:, None]], dim=1)
+            impact = torch.linalg.vector_norm(vel_end * blocked[:, :2], dim=-1)
+            fell |= impact > self.cfg.fall_impact_speed
+            v_blk, tw, xy_blk, yaw_blk = self._execute_block(
+                v_blk, tw, vel_w, yaw_prev, xy, yaw, keep
+            )
+            v = v_blk[:, -1]
             xy, yaw = xy_blk[:, -1], yaw_blk[:, -1]
             out_v.append(v_blk)
             out_tw.append(tw)
             out_xy.append(xy_blk)
             out_yaw.append(yaw_blk)
-        return (
-            torch.cat(out_v, 1),
-            torch.cat(out_tw, 1),
-            torch.cat(out_xy, 1),
-            torch.cat(out_yaw, 1),
-            collided,
-            fell,
-        )
+        cat = [torch.cat(out, 1) for out in (out_v, out_tw, out_xy, out_yaw)]
+        return (*cat, collided, fell)
 
-    # ------------------------------------------------------------------------------------------
+    def _propose_block(
+        self,
+        v: torch.Tensor,
+        tgt: torch.Tensor,
+        a: torch.Tensor,
+        step: torch.Tensor,
+        ou_blk: torch.Tensor,
+        yaw: torch.Tensor,
+    ) -> tuple[torch.Tensor, ...]:
+        """The free model's motion over one block from controller state ``v (M, 3)`` and yaw
+        ``(M,)``: ``(v_blk (M, D, 3), twist (M, D, 3), yaw_prev (M, D), vel_w (M, D, 2)
+        displacement per sub-step, dxy (M, 2), dyaw (M,))``."""
+        dt = self.dt
+        v_blk = self._lag(v, tgt, a, step, self.cfg.control_decimation)  # (M, D, 3)
+        tw = v_blk + ou_blk
+        yaw_blk = yaw[:, None] + torch.cumsum(tw[..., 2] * dt, dim=1)
+        yaw_prev = torch.cat([yaw[:, None], yaw_blk[:, :-1]], dim=1)
+        vel_w = _vel_w_of(tw, yaw_prev) * dt  # (M, D, 2) displacement per sub-step
+        dxy, dyaw = vel_w.sum(1), yaw_blk[:, -1] - yaw  # (M, 2), (M,)
+        return v_blk, tw, yaw_prev, vel_w, dxy, dyaw
+
+    def _choose_block(
+        self,
+        cand: _Candidates,
+        xy: torch.Tensor,
+        yaw: torch.Tensor,
+        dxy: torch.Tensor,
+        dyaw: torch.Tensor,
+        tiles: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The first free candidate move of a block from ``xy (M, 2)``, ``yaw (M,)`` with the
+        proposed ``dxy (M, 2)``, ``dyaw (M,)``: ``(keep (M, 3)`` 1 = kept / 0 = blocked per
+        ``[x, y, yaw]``, ``choice (M,)`` index into the candidates, ``hit (M, 2, 4)`` bool per
+        rotation x translation``)``."""
+        x_first = dxy[:, 0].abs() >= dxy[:, 1].abs()
+        kx = torch.where(x_first[:, None], cand.trans_x, cand.trans_x[[0, 2, 1, 3]])  # (M, 4)
+        ky = torch.where(x_first[:, None], cand.trans_y, cand.trans_y[[0, 2, 1, 3]])
+        # footprint at the end pose of the 4 translations x 2 rotations
+        pts = self._footprint_b  # (P, 2)
+        yaws = torch.stack([yaw + dyaw, yaw], -1)  # (M, 2)
+        cy, sy = torch.cos(yaws)[..., None], torch.sin(yaws)[..., None]
+        rot_pts = torch.stack(
+            [cy * pts[:, 0] - sy * pts[:, 1], sy * pts[:, 0] + cy * pts[:, 1]], -1
+        )
+        ends = xy[:, None] + torch.stack([kx * dxy[:, :1], ky * dxy[:, 1:]], -1)  # (M, 4, 2)
+        world = ends[:, None, :, None] + rot_pts[:, :, None]  # (M, 2, 4, P, 2)
+        hit = self.collision.occupied_in_tiles(world, tiles).any(-1)  # (M, 2, 4)
+        free = ~hit[:, cand.rot, cand.trans]  # (M, 8) in order of preference
+        free[:, -1] = True  # standing still is always possible
+        choice = torch.argmax(free.to(torch.int8), dim=1)
+        rows = torch.arange(xy.shape[0], device=xy.device)
+        t = cand.trans[choice]
+        keep = torch.stack([kx[rows, t], ky[rows, t], cand.rot_keep[choice]], -1)
+        return keep, choice, hit
+
+    def _execute_block(
+        self,
+        v_blk: torch.Tensor,
+        tw: torch.Tensor,
+        vel_w: torch.Tensor,
+        yaw_prev: torch.Tensor,
+        xy: torch.Tensor,
+        yaw: torch.Tensor,
+        keep: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The executed block, the blocked world components (``keep (M, 3)`` 0) removed from
+        the twist and from the controller state at its end: ``(v_blk, twist, xy, yaw)`` over
+        the block's sub-steps."""
+        dt = self.dt
+        vel_w = vel_w * keep[:, None, :2]
+        yaw_blk = yaw[:, None] + torch.cumsum(tw[..., 2] * keep[:, None, 2] * dt, dim=1)
+        xy_blk = xy[:, None] + torch.cumsum(vel_w, dim=1)
+        tw_h = _heading_of(vel_w / dt, yaw_prev)
+        tw = torch.cat([tw_h, (tw[..., 2] * keep[:, None, 2])[..., None]], -1)
+        # controller state at the block's end loses the blocked components too
+        v_end = v_blk[:, -1]
+        v_w = _vel_w_of(v_end, yaw_blk[:, -1]) * keep[:, :2]
+        v = torch.cat([_heading_of(v_w, yaw_blk[:, -1]), v_end[:, 2:] * keep[:, 2:]], -1)
+        v_blk = torch.cat([v_blk[:, :-1], v[:, None]], dim=1)
+        return v_blk, tw, xy_blk, yaw_blk
+
+    # ------------------------------------------------------------------ step
     def step(self, cmd: torch.Tensor, t_ep: torch.Tensor) -> LocomotionStep:
         """Advance one policy step (``substeps`` x ``dt``) under the executed command.
 
@@ -453,8 +506,42 @@ class SurrogateLocomotion:
             :class:`LocomotionStep` (frames ``(N, 20, 46)``; everything else at the end of the
             step).
         """
-        c = self.cfg
-        n, kk, dt, dev = self.num_envs, self.substeps, self.dt, self.device
+        cmd, t_ep = self._step_inputs(cmd, t_ep)
+        noise = self._noise_rows(self.substeps)  # (N, K, C)
+        m = self._base_motion(cmd, noise)  # 1.-3.
+        acc, tilt = self._tilt(m.v_lag)  # 4.
+        new_gait, plan = self.gait.plan(self.gait_state, m.xy, m.yaw, m.twist, cmd, self.dt)
+        roll, pitch, height = self._attitude(plan, tilt)
+        rot = _rot_zyx(m.yaw, pitch, roll)  # (N, K, 3, 3)
+        base_pos = torch.cat([m.xy, height[..., None]], dim=-1)
+        omega_b = self._angular_velocity(roll, pitch, m.twist)
+        q = self.gait.joint_targets(plan.foot_w, base_pos, rot)  # 5. (N, K, 12)
+        q_prev = torch.cat([self.q[:, None], q[:, :-1]], dim=1)
+        dq = (q - q_prev) / self.dt
+        tau, dq_t, ddq_t = self._tick_torques(q, dq, acc, m.yaw, rot, plan.contacts)
+        q_tgt = self._joint_targets(q, dq_t, tau)
+        frames = self._frames(t_ep, cmd, noise, omega_b, rot, q, dq, q_tgt)  # 6.
+        lin_vel_b = self._end_velocity(rot[:, -1], height, m)
+        self._commit(m, tilt, roll, pitch, height, new_gait, plan, q, dq, tau, q_tgt, frames)
+        return LocomotionStep(
+            frames=frames,
+            base_pos_w=base_pos[:, -1].contiguous(),
+            base_rot_w=rot[:, -1].contiguous(),
+            yaw=self.yaw,
+            lin_vel_b=lin_vel_b,
+            ang_vel_b=omega_b[:, -1].contiguous(),
+            contacts=self.contacts,
+            torques=self.tau,
+            joint_acc=ddq_t[:, -1].contiguous(),
+            collided=m.collided,
+            fell=m.fell,
+        )
+
+    def _step_inputs(
+        self, cmd: torch.Tensor, t_ep: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``cmd (N, 3)`` and ``t_ep (N,)`` as float32 on the device (shapes checked)."""
+        n, dev = self.num_envs, self.device
         cmd = torch.as_tensor(cmd, device=dev, dtype=torch.float32)
         t_ep = torch.as_tensor(t_ep, device=dev, dtype=torch.float32).reshape(-1)
         if cmd.shape != (n, 3) or t_ep.shape != (n,):
@@ -462,16 +549,20 @@ class SurrogateLocomotion:
                 f"step expects cmd ({n}, 3) and t_ep ({n},), got {tuple(cmd.shape)}, "
                 f"{tuple(t_ep.shape)}"
             )
-        noise = self._noise_rows(kk)  # (N, K, C)
-        # 1. base twist --------------------------------------------------------------------------
-        gthr = c.gait.move_cmd_threshold
-        moving = (cmd.abs() > gthr).any(-1).to(torch.float32)
+        return cmd, t_ep
+
+    def _base_motion(self, cmd: torch.Tensor, noise: torch.Tensor) -> _Motion:
+        """Stages 1-3: the base twist (lagged tracking of ``gain * cmd + bias`` plus OU
+        noise), the pose it integrates to, and the collisions (blocking / sliding)."""
+        c, dt, kk = self.cfg, self.dt, self.substeps
+        # 1. base twist
+        moving = (cmd.abs() > c.gait.move_cmd_threshold).any(-1).to(torch.float32)
         target = self.gain * cmd + self.bias * moving[:, None]
         drive = noise[..., _CH_TWIST] * self._ou_sigma
         ou_traj = self._ou_pow[None, :, None] * self.ou[:, None] + torch.matmul(self._ou_mat, drive)
         v_lag = self._lag(self.v_lag, target, self.lag_a, self.acc_lim * dt, kk)
         twist = v_lag + ou_traj * moving[:, None, None]
-        # 2. pose -------------------------------------------------------------------------------
+        # 2. pose (explicit Euler, the yaw of the previous sub-step)
         yaw = self.yaw[:, None] + torch.cumsum(twist[..., 2] * dt, dim=1)
         yaw_prev = torch.cat([self.yaw[:, None], yaw[:, :-1]], dim=1)
         cy, sy = torch.cos(yaw_prev), torch.sin(yaw_prev)
@@ -479,63 +570,74 @@ class SurrogateLocomotion:
             [cy * twist[..., 0] - sy * twist[..., 1], sy * twist[..., 0] + cy * twist[..., 1]], -1
         )
         xy = self.xy[:, None] + torch.cumsum(vel_w * dt, dim=1)
-        # 3. collisions -------------------------------------------------------------------------
-        collided = torch.zeros(n, dtype=torch.bool, device=dev)
-        fell = torch.zeros(n, dtype=torch.bool, device=dev)
+        # 3. collisions: the envs that would hit are re-simulated block by block
+        collided = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        fell = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         if self.collision is not None:
-            travel = torch.linalg.vector_norm(vel_w, dim=-1).sum(1) * dt
-            margin = self._footprint_radius + travel + 2 * self.collision.resolution
-            risky = torch.nonzero(self.collision.clearance(self.xy[:, None])[:, 0] < margin)[:, 0]
-            if risky.numel():
-                ends = slice(c.control_decimation - 1, kk, c.control_decimation)
-                ry = yaw[risky, ends]  # (R, B) pose at every block end
-                cr, sr = torch.cos(ry)[..., None], torch.sin(ry)[..., None]
-                pts = self._footprint_b
-                pxy = xy[risky, ends]
-                px = pxy[..., None, 0] + cr * pts[:, 0] - sr * pts[:, 1]
-                py = pxy[..., None, 1] + sr * pts[:, 0] + cr * pts[:, 1]
-                hit = self.collision.occupied(torch.stack([px, py], -1), risky).flatten(1).any(1)
-                hit_ids = risky[hit]
-                if hit_ids.numel():
-                    cv, ctw, cxy, cyaw, ccol, cfell = self._collide(
-                        hit_ids, target, ou_traj, moving
-                    )
-                    v_lag[hit_ids], twist[hit_ids], xy[hit_ids], yaw[hit_ids] = cv, ctw, cxy, cyaw
-                    collided[hit_ids] = ccol
-                    fell[hit_ids] = cfell
-        # 4. body motion ------------------------------------------------------------------------
+            hit_ids = self._hit_envs(xy, yaw, vel_w)
+            if hit_ids.numel():
+                cv, ctw, cxy, cyaw, ccol, cfell = self._collide(hit_ids, target, ou_traj, moving)
+                v_lag[hit_ids], twist[hit_ids], xy[hit_ids], yaw[hit_ids] = cv, ctw, cxy, cyaw
+                collided[hit_ids] = ccol
+                fell[hit_ids] = cfell
+        return _Motion(v_lag, ou_traj, twist, xy, yaw, collided, fell)
+
+    def _tilt(self, v_lag: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(acc (N, K, 3), tilt (N, K, 2))``: the heading-frame acceleration of the lagged
+        twist (smooth: no tracking noise) and the low-passed roll / pitch it causes [rad]."""
+        c = self.cfg
         v_lag_prev = torch.cat([self.v_lag[:, None], v_lag[:, :-1]], dim=1)
-        acc = (v_lag - v_lag_prev) / dt  # (N, K, 3) heading frame (smooth: no tracking noise)
+        acc = (v_lag - v_lag_prev) / self.dt
         a_fwd = acc[..., 0] - v_lag[..., 1] * v_lag[..., 2]
         a_lat = acc[..., 1] + v_lag[..., 0] * v_lag[..., 2]
         tilt_in = torch.stack([c.roll_per_acc * a_lat, -c.pitch_per_acc * a_fwd], -1)
         tilt = self._tilt_pow[None, :, None] * self.tilt[:, None] + torch.matmul(
             self._tilt_mat, tilt_in * self._tilt_in
         )
-        new_gait, plan = self.gait.plan(self.gait_state, xy, yaw, twist, cmd, dt)
+        return acc, tilt
+
+    def _attitude(
+        self, plan: GaitPlan, tilt: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(roll, pitch, height)`` (N, K) [rad, rad, m]: gait bobbing (roll at the stepping
+        frequency, pitch and height at twice it) plus the tilt."""
+        c = self.cfg
         act = plan.activity
         ang = 2 * math.pi * plan.phase
         roll = c.roll_amplitude * act * torch.sin(ang) + tilt[..., 0]
         pitch = c.pitch_amplitude * act * torch.sin(2 * ang) + tilt[..., 1]
         height = self._stand_h + c.height_amplitude * act * torch.cos(2 * ang)
-        rot = _rot_zyx(yaw, pitch, roll)  # (N, K, 3, 3)
-        base_pos = torch.cat([xy, height[..., None]], dim=-1)
-        # angular velocity from Euler-angle rates
+        return roll, pitch, height
+
+    def _angular_velocity(
+        self, roll: torch.Tensor, pitch: torch.Tensor, twist: torch.Tensor
+    ) -> torch.Tensor:
+        """``(N, K, 3)`` body angular velocity from the Euler-angle rates [rad/s]."""
+        dt = self.dt
         roll_prev = torch.cat([self.roll_pitch[:, None, 0], roll[:, :-1]], dim=1)
         pitch_prev = torch.cat([self.roll_pitch[:, None, 1], pitch[:, :-1]], dim=1)
         droll, dpitch, dyaw = (roll - roll_prev) / dt, (pitch - pitch_prev) / dt, twist[..., 2]
         cr, sr, cp, sp = torch.cos(roll), torch.sin(roll), torch.cos(pitch), torch.sin(pitch)
-        omega_b = torch.stack(
+        return torch.stack(
             [droll - dyaw * sp, dpitch * cr + dyaw * sr * cp, -dpitch * sr + dyaw * cr * cp], -1
         )
-        # 5. legs -------------------------------------------------------------------------------
-        q = self.gait.joint_targets(plan.foot_w, base_pos, rot)  # (N, K, 12)
-        q_prev = torch.cat([self.q[:, None], q[:, :-1]], dim=1)
-        dq = (q - q_prev) / dt
-        # torques only where they are used: the sub-steps before each 50 Hz tick (3, 7, ...),
-        # whose last one (K - 1) is also the step's output
+
+    def _tick_torques(
+        self,
+        q: torch.Tensor,
+        dq: torch.Tensor,
+        acc: torch.Tensor,
+        yaw: torch.Tensor,
+        rot: torch.Tensor,
+        contacts: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Joint torques only where they are used: the sub-steps before each 50 Hz tick (3, 7,
+        ...), whose last one (K - 1) is also the step's output. Returns ``(tau, dq_t, ddq_t)``
+        ``(N, K / dec, 12)``: torques [N m] (stance load, leg inertia, friction; clipped),
+        joint velocities and accelerations at the ticks."""
+        c, dt = self.cfg, self.dt
         dec = c.control_decimation
-        ticks = slice(dec - 1, kk, dec)
+        ticks = slice(dec - 1, self.substeps, dec)
         acc_t = acc[:, ticks]
         yaw_t = yaw[:, ticks]
         ca, sa = torch.cos(yaw_t), torch.sin(yaw_t)
@@ -546,21 +648,43 @@ class SurrogateLocomotion:
         dq_all = torch.cat([self.dq[:, None], dq], dim=1)  # sub-steps -1 .. K-1
         dq_t = dq_all[:, dec::dec]
         ddq_t = (dq_t - dq_all[:, dec - 1 : -1 : dec]) / dt  # joint accelerations at the ticks
-        tau = self._stance_torques(q[:, ticks], rot[:, ticks], acc_w, plan.contacts[:, ticks])
+        tau = self._stance_torques(q[:, ticks], rot[:, ticks], acc_w, contacts[:, ticks])
         tau = tau + c.leg_inertia * ddq_t + c.joint_damping * dq_t
-        tau = torch.clamp(tau, -c.torque_limit, c.torque_limit)  # (N, K / dec, 12)
-        # 50 Hz joint targets from the state just before each tick (sub-steps -1, 3, 7, ...)
+        tau = torch.clamp(tau, -c.torque_limit, c.torque_limit)
+        return tau, dq_t, ddq_t
+
+    def _joint_targets(
+        self, q: torch.Tensor, dq_t: torch.Tensor, tau: torch.Tensor
+    ) -> torch.Tensor:
+        """``(N, K / dec, 12)`` 50 Hz joint targets [rad] from the state just before each tick
+        (sub-steps -1, 3, 7, ...): one control period of extrapolation plus the PD error
+        ``tau / kp``, within the joint limits."""
+        c = self.cfg
+        dec = c.control_decimation
+        ticks = slice(dec - 1, self.substeps, dec)
         q_ext = torch.cat([self.q[:, None], q[:, ticks][:, :-1]], dim=1)
         dq_ext = torch.cat([self.dq[:, None], dq_t[:, :-1]], dim=1)
         tau_ext = torch.cat([self.tau[:, None], tau[:, :-1]], dim=1)
         lower, upper = kinematics.joint_limits(q)
-        q_tgt = q_ext + dq_ext * (dec * dt) + tau_ext / c.kp
-        q_tgt = torch.maximum(torch.minimum(q_tgt, upper), lower)
-        q_tgt_sub = torch.repeat_interleave(q_tgt, dec, dim=1)  # (N, K, 12)
-        # 6. sensors and frames -----------------------------------------------------------------
+        q_tgt = q_ext + dq_ext * (dec * self.dt) + tau_ext / c.kp
+        return torch.maximum(torch.minimum(q_tgt, upper), lower)
+
+    def _frames(
+        self,
+        t_ep: torch.Tensor,
+        cmd: torch.Tensor,
+        noise: torch.Tensor,
+        omega_b: torch.Tensor,
+        rot: torch.Tensor,
+        q: torch.Tensor,
+        dq: torch.Tensor,
+        q_tgt: torch.Tensor,
+    ) -> torch.Tensor:
+        """``(N, K, 46)`` proprio frames of the sub-steps: sensors with their noise."""
+        c, kk = self.cfg, self.substeps
         grav_b = -rot[..., 2, :]  # R^T (0, 0, -1) = -(third row of R)
-        frames = torch.empty(n, kk, PROPRIO_DIM, device=dev)
-        frames[..., 0] = t_ep[:, None] + self._steps_k * dt
+        frames = torch.empty(self.num_envs, kk, PROPRIO_DIM, device=self.device)
+        frames[..., 0] = t_ep[:, None] + self._steps_k * self.dt
         frames[..., PROPRIO_SLICES["a_prev"]] = cmd[:, None]
         frames[..., PROPRIO_SLICES["ang_vel_b"]] = (
             omega_b + self.gyro_bias[:, None] + c.gyro_noise * noise[..., _CH_GYRO]
@@ -568,18 +692,40 @@ class SurrogateLocomotion:
         frames[..., PROPRIO_SLICES["gravity_b"]] = grav_b + c.gravity_noise * noise[..., _CH_GRAV]
         frames[..., PROPRIO_SLICES["q"]] = q + c.joint_pos_noise * noise[..., _CH_Q]
         frames[..., PROPRIO_SLICES["dq"]] = dq + c.joint_vel_noise * noise[..., _CH_DQ]
+        q_tgt_sub = torch.repeat_interleave(q_tgt, c.control_decimation, dim=1)  # (N, K, 12)
         frames[..., PROPRIO_SLICES["q_target_prev"]] = q_tgt_sub
-        # true end-of-step body velocity (heading-frame twist + height rate, into the body frame)
-        rot_last = rot[:, -1]
-        vz = (height[:, -1] - (height[:, -2] if kk > 1 else self.height)) / dt
-        vw_last = torch.cat([_vel_w_of(twist[:, -1], yaw[:, -1]), vz[:, None]], dim=-1)
-        lin_vel_b = _rt_apply(rot_last, vw_last)
-        # commit state --------------------------------------------------------------------------
-        yaw_last = torch.atan2(torch.sin(yaw[:, -1]), torch.cos(yaw[:, -1]))
-        self.xy = xy[:, -1].contiguous()
-        self.yaw = yaw_last
-        self.v_lag = v_lag[:, -1].contiguous()
-        self.ou = ou_traj[:, -1].contiguous()
+        return frames
+
+    def _end_velocity(
+        self, rot_last: torch.Tensor, height: torch.Tensor, m: _Motion
+    ) -> torch.Tensor:
+        """``(N, 3)`` true end-of-step body velocity [m/s]: the heading-frame twist plus the
+        height rate, into the body frame."""
+        kk = self.substeps
+        vz = (height[:, -1] - (height[:, -2] if kk > 1 else self.height)) / self.dt
+        vw_last = torch.cat([_vel_w_of(m.twist[:, -1], m.yaw[:, -1]), vz[:, None]], dim=-1)
+        return _rt_apply(rot_last, vw_last)
+
+    def _commit(
+        self,
+        m: _Motion,
+        tilt: torch.Tensor,
+        roll: torch.Tensor,
+        pitch: torch.Tensor,
+        height: torch.Tensor,
+        new_gait: object,
+        plan: GaitPlan,
+        q: torch.Tensor,
+        dq: torch.Tensor,
+        tau: torch.Tensor,
+        q_tgt: torch.Tensor,
+        frames: torch.Tensor,
+    ) -> None:
+        """The state at the end of the step (last sub-step of every trajectory)."""
+        self.xy = m.xy[:, -1].contiguous()
+        self.yaw = torch.atan2(torch.sin(m.yaw[:, -1]), torch.cos(m.yaw[:, -1]))
+        self.v_lag = m.v_lag[:, -1].contiguous()
+        self.ou = m.ou_traj[:, -1].contiguous()
         self.tilt = tilt[:, -1].contiguous()
         self.roll_pitch = torch.stack([roll[:, -1], pitch[:, -1]], -1)
         self.height = height[:, -1].contiguous()
@@ -592,19 +738,51 @@ class SurrogateLocomotion:
         self.step_count += 1
         self.last_frame = frames[:, -1].clone()
         self.last_plan = plan
-        return LocomotionStep(
-            frames=frames,
-            base_pos_w=base_pos[:, -1].contiguous(),
-            base_rot_w=rot_last.contiguous(),
-            yaw=yaw_last,
-            lin_vel_b=lin_vel_b,
-            ang_vel_b=omega_b[:, -1].contiguous(),
-            contacts=self.contacts,
-            torques=self.tau,
-            joint_acc=ddq_t[:, -1].contiguous(),
-            collided=collided,
-            fell=fell,
-        )
+
+
+class _Motion(NamedTuple):
+    """The base's planar motion over the K sub-steps of one step (after collisions)."""
+
+    v_lag: torch.Tensor
+    """(N, K, 3) the lagged (controller) twist, heading frame [m/s, m/s, rad/s]."""
+    ou_traj: torch.Tensor
+    """(N, K, 3) the tracking-noise (OU) state."""
+    twist: torch.Tensor
+    """(N, K, 3) the actual twist, heading frame."""
+    xy: torch.Tensor
+    """(N, K, 2) world position [m]."""
+    yaw: torch.Tensor
+    """(N, K) yaw (unwrapped) [rad]."""
+    collided: torch.Tensor
+    """(N,) bool: touched an obstacle in some block."""
+    fell: torch.Tensor
+    """(N,) bool: an impact faster than ``fall_impact_speed``."""
+
+
+class _Candidates(NamedTuple):
+    """The collision candidates of :data:`_CAND_TRANS` x :data:`_CAND_ROT` as tensors."""
+
+    trans_x: torch.Tensor
+    """(4,) x kept by the translations full, x-only, y-only, none."""
+    trans_y: torch.Tensor
+    """(4,) y kept by the same."""
+    trans: torch.Tensor
+    """(8,) long translation of each candidate."""
+    rot: torch.Tensor
+    """(8,) long: 0 = with the rotation, 1 = without."""
+    rot_keep: torch.Tensor
+    """(8,) float: 1 where the candidate keeps the rotation."""
+
+
+def _candidates(dev: torch.device) -> _Candidates:
+    t_idx = {"full": 0, "slide1": 1, "slide2": 2, "none": 3}
+    return _Candidates(
+        trans_x=torch.tensor([1.0, 1.0, 0.0, 0.0], device=dev),  # full, x-only, y-only, none
+        trans_y=torch.tensor([1.0, 0.0, 1.0, 0.0], device=dev),
+        trans=torch.tensor([t_idx[t] for t in _CAND_TRANS], device=dev),
+        rot=torch.tensor([0 if r else 1 for r in _CAND_ROT], device=dev),
+        rot_keep=torch.tensor(_CAND_ROT, device=dev, dtype=torch.float32),
+    )
 
 
 def _vel_w_of(twist: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
