@@ -4,6 +4,7 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
     python scripts/accumulate.py --preset paper --device cuda --minutes 50 --commit   # a GPU session
     python scripts/accumulate.py --preset cpu --minutes 90 --commit  # a CPU round: DAgger + PPO
     python scripts/accumulate.py --preset cpu --candidate runs/<run>/last.pt          # score a finished run
+    python scripts/accumulate.py --preset cpu --candidate runs/<run>/dagger.pt --fresh  # ... trained from scratch
 """
 
 from __future__ import annotations
@@ -34,6 +35,11 @@ def main(argv: list[str] | None = None) -> int:
         help="a staged preset's stages for this round, e.g. dagger,ppo (default: all from "
         "scratch, all but estimator when continuing the shipped model)",
     )
+    p.add_argument(
+        "--fresh",
+        action="store_true",
+        help="the --candidate was trained from scratch: if it ships, it starts a new lineage",
+    )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     protocol = Protocol(tuple(args.settings.split(",")), args.episodes, args.layouts)
@@ -49,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         commit=args.commit,
         stages=tuple(args.stages.split(",")) if args.stages else None,
+        fresh=args.fresh,
     )
     prev = "none" if res.previous is None else f"{res.previous:.1f} %"
     verdict = "shipped" if res.shipped else "kept the previous checkpoint"

@@ -192,6 +192,7 @@ def accumulate(
     commit: bool = False,
     progress: bool = True,
     stages: Sequence[str] | None = None,
+    fresh: bool = False,
 ) -> RoundResult:
     """One accumulation round (see the module docstring).
 
@@ -210,12 +211,14 @@ def accumulate(
         progress: show the training progress bar.
         stages: a staged preset's stages for this round (default: all from scratch, all but
             ``estimator`` when continuing a shipped model).
+        fresh: the ``candidate`` was trained from scratch, not from the shipped model: if it
+            ships, its run starts a new lineage (and record) instead of extending the old one.
     """
     from guide.config.base import override
     from guide.config.rl import get_train_config
     from guide.eval.report import write_results
     from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
-    from guide.workflows.recipe import run_samples, with_time_budget
+    from guide.workflows.recipe import run_totals, with_time_budget
 
     protocol = protocol or Protocol()
     models = Path(models_dir)
@@ -227,6 +230,7 @@ def accumulate(
     run_dir: Path | None = None
     history: list[dict[str, float]] = []
     round_samples: int | None = None
+    round_minutes: float | None = None
     if candidate is None:
         cfg = get_train_config(preset)
         over: dict[str, Any] = {
@@ -245,7 +249,7 @@ def accumulate(
             candidate, history, run_dir = _train_ppo(cfg, shipped_pt, device)
         else:
             candidate, history, run_dir = _train_stages(cfg, shipped_pt, device, minutes, stages)
-            round_samples = run_samples(run_dir)
+            round_samples = run_totals(run_dir)[0]
     cand = load_checkpoint(candidate)
     ccfg = cand["config"]
     samples_per_it = (
@@ -254,7 +258,10 @@ def accumulate(
         * int(cand["meta"].get("world_size", 1))
     )
     if round_samples is None and tuple(ccfg.get("stages", ["ppo"])) != ("ppo",):
-        round_samples = run_samples(Path(candidate).parent)  # a finished staged run
+        # a finished staged run: count its stages up to the candidate's
+        round_samples, round_minutes = run_totals(Path(candidate).parent, cand.get("stage", "ppo"))
+    if fresh:
+        record = {}
 
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=models))
     try:
@@ -292,7 +299,7 @@ def accumulate(
                 "iteration": int(cand["iteration"]),
                 "samples_total": base_samples + round_samples,
                 "stages": list(ccfg.get("stages", ["ppo"])),
-                "minutes": None if history == [] else minutes,
+                "minutes": round_minutes if history == [] else minutes,
                 "device": device,
                 "score": score,
             }

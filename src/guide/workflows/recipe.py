@@ -31,7 +31,7 @@ from guide.config.rl import TrainConfig
 __all__ = [
     "STAGE_BUDGETS",
     "RecipeResult",
-    "run_samples",
+    "run_totals",
     "stage_budgets",
     "run_recipe",
     "stage_checkpoint_names",
@@ -86,23 +86,29 @@ def with_time_budget(cfg: TrainConfig, minutes: float) -> TrainConfig:
     return override(cfg, {STAGE_BUDGETS[s]: v for s, v in stage_budgets(cfg, minutes).items()})
 
 
-def run_samples(run_dir: str | Path) -> int:
-    """Env samples a recipe run consumed, from its stage checkpoints (supervised stages count
-    theirs; the PPO stage ``iteration x num_steps x num_envs``)."""
+def run_totals(run_dir: str | Path, upto: str | None = None) -> tuple[int, float]:
+    """``(samples, training minutes)`` of a recipe run over its stages up to and including
+    ``upto`` (``"estimator"``, ``"dagger"``, ``"ppo"``; default: all), from the stage
+    checkpoints in ``run_dir``."""
     from guide.rl.checkpoint import load_checkpoint
 
-    total = 0
-    for name in ("estimator.pt", "dagger.pt", "last.pt"):
+    names = {"estimator": "estimator.pt", "dagger": "dagger.pt", "ppo": "last.pt"}
+    if upto is not None and upto not in names:
+        raise ValueError(f"unknown stage {upto!r}; valid stages: {', '.join(names)}")
+    samples, seconds = 0, 0.0
+    for stage, name in names.items():
         path = Path(run_dir) / name
-        if not path.is_file():
-            continue
-        ck = load_checkpoint(path)
-        if "stage" in ck:
-            total += int(ck.get("samples", 0))
-        else:
-            per_it = int(ck["config"]["ppo"]["num_steps"]) * int(ck["meta"].get("num_envs", 1))
-            total += int(ck["iteration"]) * per_it * int(ck["meta"].get("world_size", 1))
-    return total
+        if path.is_file():
+            ck = load_checkpoint(path)
+            seconds += float(ck.get("elapsed_s", 0.0))
+            if "stage" in ck:
+                samples += int(ck.get("samples", 0))
+            else:
+                per_it = int(ck["config"]["ppo"]["num_steps"]) * int(ck["meta"].get("num_envs", 1))
+                samples += int(ck["iteration"]) * per_it * int(ck["meta"].get("world_size", 1))
+        if stage == upto:
+            break
+    return samples, seconds / 60.0
 
 
 def stage_env_config(cfg: TrainConfig, stage: str):
