@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from guide.config.eval import SETTINGS, EvalConfig, EvalSetting, get_setting, layout_seeds
+from guide.contracts import ANCHOR_KEYS
 from guide.eval.metrics import summarize
 
 log = logging.getLogger(__name__)
@@ -52,11 +53,6 @@ def setting_episodes(setting: EvalSetting, cfg: EvalConfig, terrain_cfg=None) ->
         terrain_cfg=terrain_cfg,
     )
     return eps[: cfg.episodes]
-
-
-def _end_next_step(env, mask: torch.Tensor) -> None:
-    """Make the envs in ``mask`` time out at their next step (deployment-mode halts)."""
-    env.episode_steps[mask] = env.max_episode_steps - 1
 
 
 def run_episodes(
@@ -104,14 +100,11 @@ def run_episodes(
         active = env.active.clone()
         ep_idx = env.episode_index.clone()
         if anchors:
-            for k, (key, obs_key, dims) in enumerate(
-                (("goal", "goal_b", 2), ("spawn", "spawn_b", 2), ("vel", "vel_b", 3))
-            ):
+            for k, (key, dims) in enumerate((("goal", 2), ("spawn", 2), ("vel", 3))):
                 if key in anchors:
                     has[key] = True
-                    e = torch.linalg.vector_norm(
-                        anchors[key][:, :dims] - obs[obs_key][:, :dims], dim=-1
-                    )
+                    target = obs[ANCHOR_KEYS[key]]
+                    e = torch.linalg.vector_norm(anchors[key][:, :dims] - target[:, :dims], dim=-1)
                     err[:, k] += torch.where(active, e, torch.zeros_like(e))
         if deployment:
             if not anchors or "goal" not in anchors:
@@ -121,11 +114,12 @@ def run_episodes(
                 & ~halted
                 & (torch.linalg.vector_norm(anchors["goal"][:, :2], dim=-1) < halt_radius)
             )
-            fd = torch.where(newly, torch.linalg.vector_norm(obs["goal_b"][:, :2], dim=-1), fd)
+            d_true = torch.linalg.vector_norm(obs[ANCHOR_KEYS["goal"]][:, :2], dim=-1)
+            fd = torch.where(newly, d_true, fd)
             halted |= newly
             action = torch.where(halted[:, None], torch.zeros_like(action), action)
             if bool(newly.any()):
-                _end_next_step(env, newly)
+                env.truncate_next_step(newly)  # the halted robot times out at the next step
         rec = (active & (ep_idx >= 0) & (ep_idx < record)).nonzero().flatten().tolist()
         for i in rec:
             e = int(ep_idx[i])
@@ -181,7 +175,7 @@ def run_episodes(
     log_ = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
     order = np.argsort(log_.pop("index"), kind="stable")
     log_ = {k: v[order] for k, v in log_.items()}
-    episodes = env._episodes
+    episodes = env.episode_specs
     keys = {k: j for j, k in enumerate(dict.fromkeys(ep.layout_key for ep in episodes))}
     log_["layout"] = np.array([keys[episodes[i].layout_key] for i in range(total)])
     samples = []
