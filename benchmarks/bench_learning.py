@@ -21,7 +21,6 @@ Row columns: stage, training minutes and env samples so far (all stages), per se
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import logging
 import os
@@ -30,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-from guide.config.base import override
+from guide.config.base import ConfigError, override, parse_overrides
 from guide.config.eval import EvalConfig
 from guide.config.rl import get_train_config
 from guide.workflows.recipe import STAGE_BUDGETS
@@ -78,19 +77,6 @@ def _samples(trainer, cfg) -> int:
     return int(trainer.iteration) * cfg.ppo.num_steps * cfg.runner.num_envs
 
 
-def _parse_overrides(items: list[str], p: argparse.ArgumentParser) -> dict:
-    over = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            p.error(f"--set wants KEY=VALUE, got {item!r}")
-        try:
-            over[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            over[key] = value  # a bare string
-    return over
-
-
 def plot(curves: dict[str, list[dict]], settings: list[str], path: Path) -> Path:
     """SR and target MTE per setting against training minutes and samples, one line per curve."""
     from guide.eval.plots import _plt
@@ -134,7 +120,7 @@ def _upgrade(data: dict) -> dict:
     rows = [{"stage": "ppo", "train_min": r["train_min"], "samples": r["samples"],
              "eval": {"cluttered-easy": {k: r.get(v) for k, v in _LEGACY.items()}}}
             for r in data["curve"]]  # fmt: skip
-    return {**data, "label": data.get("label", f"{data['preset']} (plain PPO)"),
+    return {**data, "label": data.get("label", f"plain PPO ({data['preset']} preset of that run)"),
             "settings": ["cluttered-easy"], "curve": rows}  # fmt: skip
 
 
@@ -181,7 +167,10 @@ def main() -> None:
         if stage not in STAGE_BUDGETS:
             p.error(f"--stage-minutes: unknown stage {stage!r} (valid: {', '.join(STAGE_BUDGETS)})")
         over[STAGE_BUDGETS[stage]] = float(minutes) * 60.0
-    over.update(_parse_overrides(args.set, p))
+    try:
+        over.update(parse_overrides(args.set))
+    except ConfigError as e:
+        p.error(f"--set: {e}")
     cfg = override(get_train_config(args.preset), over)
     settings = [s for s in args.settings.split(",") if s]
     curve_path = out / "learning_curve.json"

@@ -13,6 +13,7 @@ import argparse
 import logging
 import sys
 
+from guide.config.base import parse_overrides
 from guide.workflows.accumulate import Protocol, accumulate
 
 
@@ -35,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
         help="a staged preset's stages for this round, e.g. dagger,ppo (default: all from "
         "scratch, all but estimator when continuing the shipped model)",
     )
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override of the training run, e.g. dagger.beta_time_fraction=0.5")  # fmt: skip
     p.add_argument(
         "--fresh",
         action="store_true",
@@ -56,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         commit=args.commit,
         stages=tuple(args.stages.split(",")) if args.stages else None,
         fresh=args.fresh,
+        overrides=parse_overrides(args.set),
     )
     prev = "none" if res.previous is None else f"{res.previous:.1f} %"
     verdict = "shipped" if res.shipped else "kept the previous checkpoint"

@@ -54,3 +54,14 @@ class NoDefault:
 def test_missing_field_without_default_raises():
     with pytest.raises(ConfigError, match="missing field 'a'"):
         from_dict(NoDefault, {})
+
+
+def test_parse_overrides_reads_literals_and_bare_strings():
+    from guide.config.base import parse_overrides
+
+    over = parse_overrides(["dagger.beta_time_fraction=0.5", "env.depth_backend=torch",
+                            "env.terrain.size=12", "ppo.clip=(0.1, 0.2)"])  # fmt: skip
+    assert over == {"dagger.beta_time_fraction": 0.5, "env.depth_backend": "torch",
+                    "env.terrain.size": 12, "ppo.clip": (0.1, 0.2)}  # fmt: skip
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        parse_overrides(["no-equals-sign"])

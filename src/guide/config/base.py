@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -125,3 +125,21 @@ def _coerce(tp: Any, value: Any, path: str, strict: bool = False) -> Any:
         if isinstance(value, list):
             return tuple(value)
     return value
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``["a.b=3", "c=foo"]`` (command-line ``--set`` items) -> ``{"a.b": 3, "c": "foo"}``:
+    values are Python literals where they parse as one, else bare strings. Raises
+    ``ConfigError`` for an item without ``=``."""
+    import ast
+
+    over: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"an override is KEY=VALUE, got {item!r}")
+        try:
+            over[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            over[key] = value
+    return over

@@ -71,6 +71,9 @@ class DemoConfig:
     ``models/<preset>-<variant>.pt`` of this checkout when it exists, ``""`` = none."""
     threads: int = 0
     """torch threads; 0 = torch's default (all cores)."""
+    beta_time_fraction: float = 0.5
+    """DAgger's teacher share decays over this fraction of the stage's (short) budget: the
+    preset's 150 iterations are half of its 75 minutes, but few iterations of a short demo."""
 
 
 def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
@@ -92,6 +95,8 @@ def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
     }
     if cfg.num_envs:
         overrides["runner.num_envs"] = cfg.num_envs
+    if "dagger" in tcfg.stages:
+        overrides["dagger.beta_time_fraction"] = cfg.beta_time_fraction
     tcfg = override(tcfg, overrides)
     device = torch.device(tcfg.runner.device if torch.cuda.is_available() else "cpu")
     result = run_recipe(tcfg, out / "run", device)
