@@ -293,8 +293,9 @@ class VecEnv(Protocol):
         """Advance one policy step under the raw twist ``action (N, 3)`` [vx, vy, wz] (m/s,
         m/s, rad/s). Returns ``(obs, rewards {group: (N,)}, terminated (N,) bool, truncated
         (N,) bool, extras)``; ``extras`` holds ``terms`` {name: (N,)}, ``time_outs`` (N,),
-        ``episode`` {metric: (M,)} of the M episodes that ended and ``log`` {name: float}.
-        Finished envs are reset inside; ``obs`` is then their new episode's first."""
+        ``episode`` {metric: (M,)} of the M episodes that ended and ``log`` {name: float} (a
+        mapping, possibly computed when read: a trainer reads it once per rollout). Finished
+        envs are reset inside; ``obs`` is then their new episode's first."""
         ...
 
 

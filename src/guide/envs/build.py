@@ -102,6 +102,6 @@ def build_parts(
         locomotion=locomotion,
         renderer=renderer,
         depth_noise=depth_noise,
-        terms=EpisodeTerms(cfg, world, goals, dev),
+        terms=EpisodeTerms(cfg, world, goals, dev, idle_envs=schedule is not None),
         observer=ObservationBuilder(cfg, world),
     )

@@ -10,6 +10,7 @@ spawn-goal geodesic distances while the recent success rate is high.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import torch
@@ -117,20 +118,34 @@ class GoalCurriculum:
         self.high = float(high)
         self._count = 0
         self._successes = 0
+        self._pending: torch.Tensor | None = None
+        """Successes not yet read from the device (summed there; read when a window is full)."""
         self.last_rate = 0.0
 
     def update(self, succeeded: torch.Tensor) -> None:
-        """Account for ended episodes (``succeeded`` (M,) bool) and widen the range if due."""
+        """Account for ended episodes (``succeeded`` (M,) bool) and widen the range if due.
+
+        The count is the tensor's size (known on the host); the successes are summed on the
+        device and read only when a window is full (no host sync in the other calls)."""
         if not self.cfg.goal:
             return
         self._count += int(succeeded.numel())
-        self._successes += int(succeeded.sum())
+        if succeeded.numel():
+            total = succeeded.sum()
+            self._pending = total if self._pending is None else self._pending + total
         if self._count >= self.window:
-            self.last_rate = self._successes / self._count
+            successes = self._successes_total()
+            self.last_rate = successes / self._count
             if self.last_rate > self.cfg.goal_success_rate:
                 self.high = min(self.high + self.cfg.goal_distance_step, self.cfg.goal_distance_max)
             self._count = 0
             self._successes = 0
+            self._pending = None
+
+    def _successes_total(self) -> int:
+        """Successes of the current window (reads the device's pending sum)."""
+        pending = 0 if self._pending is None else int(self._pending)
+        return self._successes + pending
 
     def range(self) -> tuple[float, float]:
         """Current ``(low, high)`` [m]."""
@@ -142,7 +157,7 @@ class GoalCurriculum:
             "low": self.low,
             "high": self.high,
             "count": self._count,
-            "successes": self._successes,
+            "successes": self._successes_total(),
             "last_rate": self.last_rate,
         }
 
@@ -152,6 +167,7 @@ class GoalCurriculum:
         self.high = float(state["high"])
         self._count = int(state["count"])
         self._successes = int(state["successes"])
+        self._pending = None
         self.last_rate = float(state["last_rate"])
 
 
@@ -174,16 +190,43 @@ def curriculum_layouts(cfg: EnvConfig, seed: int) -> list[Any]:
     ]
 
 
+class LazyLog(Mapping[str, float]):
+    """A read-only ``{name: float}`` computed by ``compute()`` when first read (reading it
+    syncs the device; an env step that nobody logs costs no host sync)."""
+
+    def __init__(self, compute: Callable[[], dict[str, float]]) -> None:
+        self._compute: Callable[[], dict[str, float]] | None = compute
+        self._values: dict[str, float] = {}
+
+    def _get(self) -> dict[str, float]:
+        if self._compute is not None:
+            self._values, self._compute = self._compute(), None
+        return self._values
+
+    def __getitem__(self, key: str) -> float:
+        return self._get()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._get())
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+    def __repr__(self) -> str:
+        return f"LazyLog({self._get()!r})"
+
+
 def curriculum_log(
-    levels: torch.Tensor, maze: torch.Tensor, goal: GoalCurriculum, **extra: float
+    levels: torch.Tensor, maze: torch.Tensor, goal_high: float, goal_rate: float, **extra: float
 ) -> dict[str, float]:
     """Logger scalars of the curricula: the mean terrain level of the envs' tiles
     (``levels (N,)`` in [0, 1]) overall and per kind (``maze (N,)`` bool), the goal range's
-    upper end [m] and last success rate; ``extra`` scalars come after the goal's."""
+    upper end ``goal_high`` [m] and last success rate ``goal_rate``; ``extra`` scalars come
+    after the goal's."""
     out = {
         "curriculum/terrain_level": float(levels.mean()),
-        "curriculum/goal_distance_max": goal.high,
-        "curriculum/goal_success_rate": goal.last_rate,
+        "curriculum/goal_distance_max": goal_high,
+        "curriculum/goal_success_rate": goal_rate,
         **extra,
     }
     for name, mask in (("maze", maze), ("cluttered", ~maze)):

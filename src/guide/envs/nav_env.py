@@ -37,6 +37,7 @@ from guide.envs.actions import check_action
 from guide.envs.build import build_parts
 from guide.envs.curriculum import (
     GoalCurriculum,
+    LazyLog,
     TerrainCurriculum,
     curriculum_layouts,
     curriculum_log,
@@ -102,6 +103,7 @@ class NavEnv(EpisodeStateViews):
 
         self._stand_height = float(standing_height())
         self._gen = torch.Generator(device=dev).manual_seed(self.seed)
+        self._draw_bounds: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
         self.obs_shapes: dict[str, tuple[int, ...]] = observation_shapes(cfg)
         self.terrain_curriculum = TerrainCurriculum(cfg.curriculum, n, dev, self._gen)
         self.goal_curriculum = GoalCurriculum(cfg.curriculum, n)
@@ -132,8 +134,14 @@ class NavEnv(EpisodeStateViews):
         self.terms, self.observer = p.terms, p.observer
 
     def _draw(self, low: Sequence[float], high: Sequence[float], m: int) -> torch.Tensor:
-        lo = torch.tensor(low, dtype=torch.float32, device=self.device)
-        hi = torch.tensor(high, dtype=torch.float32, device=self.device)
+        # the bounds are made on the device once (a host-to-device copy per reset is a sync)
+        key = (tuple(low), tuple(high))
+        if key not in self._draw_bounds:
+            self._draw_bounds[key] = (
+                torch.tensor(low, dtype=torch.float32, device=self.device),
+                torch.tensor(high, dtype=torch.float32, device=self.device),
+            )
+        lo, hi = self._draw_bounds[key]
         return lo + (hi - lo) * torch.rand((m, 3), generator=self._gen, device=self.device)
 
     # ------------------------------------------------------------------ fixed episodes
@@ -225,7 +233,7 @@ class NavEnv(EpisodeStateViews):
             s.tile[ids] = self.terrain_curriculum.tile[ids]
         else:
             self._schedule.assign(ids, s)
-        self.collision.env_tile = s.tile
+        # the collision map reads s.tile itself (a view of it since _build; written in place)
         goal_ids, spawn, goal = self._sample_poses(ids)
         goal0 = O.relative_pose(goal[:, :2], goal[:, 2], spawn[:, :2], spawn[:, 2])
         d_euc = torch.linalg.vector_norm(goal[:, :2] - spawn[:, :2], dim=-1)
@@ -248,7 +256,8 @@ class NavEnv(EpisodeStateViews):
         :attr:`obs_shapes`; ``rewards`` {"sparse": (N,), "dense": (N,)}; ``terminated`` (N,)
         bool (success or fall); ``truncated`` (N,) bool (time limit); ``extras`` with
         ``terms`` {name: (N,)} (weighted), ``time_outs`` (= truncated), ``episode``
-        {metric: (M,)} of the M episodes that ended, ``log`` {name: float}. Finished envs
+        {metric: (M,)} of the M episodes that ended, ``log`` a mapping {name: float} (computed
+        when read: reading it is a host sync; the runner reads the rollout's last). Finished envs
         are reset inside; ``obs`` is then their new episode's first observation.
         """
         s = self.state
@@ -345,8 +354,11 @@ class NavEnv(EpisodeStateViews):
         load_tensor_state(self.depth_noise, state["depth_noise"])
         self.collision.env_tile = self.state.tile
 
-    def _log(self, n_invalid: int) -> dict[str, float]:
-        """Scalars for the logger: curriculum state and the invalid actions replaced this step."""
+    def _log(self, n_invalid: int) -> LazyLog:
+        """Scalars for the logger: curriculum state and the invalid actions replaced this step,
+        as of this step; computed (a host sync) only when read."""
         w, tile = self.world, self.state.tile
-        return curriculum_log(w.tile_levels[tile], w.tile_is_maze[tile], self.goal_curriculum,
-                              invalid_actions=float(n_invalid))  # fmt: skip
+        levels, maze = w.tile_levels[tile], w.tile_is_maze[tile]
+        goal = self.goal_curriculum
+        high, rate, invalid = goal.high, goal.last_rate, float(n_invalid)
+        return LazyLog(lambda: curriculum_log(levels, maze, high, rate, invalid_actions=invalid))

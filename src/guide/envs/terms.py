@@ -30,12 +30,17 @@ class EpisodeTerms:
         world: the env's ``TerrainWorld`` (occupancy, tile frames, levels, kinds).
         goals: the env's ``GoalFields`` (cell distances to each goal).
         device: torch device of the env.
+        idle_envs: envs can go idle (``state.active`` False: the fixed-episode mode); False
+            (the curricula) skips the idle masks, every env being active.
     """
 
-    def __init__(self, cfg: EnvConfig, world: Any, goals: Any, device: torch.device) -> None:
+    def __init__(
+        self, cfg: EnvConfig, world: Any, goals: Any, device: torch.device, idle_envs: bool = False
+    ) -> None:
         self.cfg = cfg
         self.world = world
         self.goals = goals
+        self.idle_envs = bool(idle_envs)
         self.hold_needed = max(1, int(math.ceil(cfg.success_hold_s / cfg.step_dt - 1e-9)))
         """Steps within the goal tolerance that make a success (``T_hold``, at least 1)."""
         self.post_success_steps = int(math.ceil(cfg.success_truncate_s / cfg.step_dt - 1e-9))
@@ -60,22 +65,15 @@ class EpisodeTerms:
     ) -> torch.Tensor:
         """``I_soft`` / ``I_reach`` (M,) bool of envs ``ids`` (None = all) at tile-local
         ``xy_l (M, 2)``: the goal is nearer than ``sigma_soft`` and in line of sight. The
-        line-of-sight test only runs for the near envs."""
-        if ids is None:
-            ids = torch.arange(state.tile.shape[0], device=state.tile.device)
-        out = d_euc < self.cfg.reward.sigma_soft
-        near = out.nonzero().flatten()
-        if near.numel():
-            env = ids[near]
-            out[near] = O.line_of_sight(
-                self.world.occupancy,
-                state.tile[env],
-                xy_l[near],
-                state.goal_l[env, :2],
-                self.world.resolution,
-                self.cfg.los_samples,
-            )
-        return out
+        line-of-sight test runs for all M (``los_samples`` grid reads each; no host sync to
+        pick the near ones) and counts for the near ones only."""
+        tile = state.tile if ids is None else state.tile[ids]
+        goal_xy = state.goal_l[:, :2] if ids is None else state.goal_l[ids, :2]
+        near = d_euc < self.cfg.reward.sigma_soft
+        los = O.line_of_sight(
+            self.world.occupancy, tile, xy_l, goal_xy, self.world.resolution, self.cfg.los_samples
+        )
+        return near & los
 
     # ------------------------------------------------------------------ one step
     def step(
@@ -97,8 +95,8 @@ class EpisodeTerms:
         """
         ctx, terminated, truncated = self._progress(state, ls, xy_l, cmd, cmd_prev, raw)
         groups, terms = compute_rewards(ctx, self.cfg.reward, self.reward_table)
-        inactive = ~state.active
-        if bool(inactive.any()):  # idle envs (fixed-episode mode): nothing to report
+        if self.idle_envs:  # idle envs (fixed-episode mode): nothing to report (no host sync:
+            inactive = ~state.active  # a mask of no idle env changes nothing)
             for g in groups.values():
                 g.masked_fill_(inactive, 0.0)
             for v in terms.values():
@@ -119,12 +117,11 @@ class EpisodeTerms:
     ) -> tuple[RewardContext, torch.Tensor, torch.Tensor]:
         """Distances, terminations and the reward context; updates the best-so-far state."""
         s = state
-        all_ids = torch.arange(s.tile.shape[0], device=s.tile.device)
         d_euc = torch.linalg.vector_norm(s.goal_l[:, :2] - xy_l, dim=-1)
         d_cell = self.goals.distance(s.goal_id, xy_l)
         d_cell = torch.where(torch.isfinite(d_cell), d_cell, s.d_cell)  # inside a wall: hold
         yaw_err = O.wrap_angle(s.goal_l[:, 2] - ls.yaw)
-        reachable = self.reachable(s, xy_l, d_euc, all_ids)
+        reachable = self.reachable(s, xy_l, d_euc, None)
         terminated, truncated, success, fell = self._terminations(s, ls, d_euc, yaw_err)
         ctx = RewardContext(
             complete=success & ~fell,
@@ -198,7 +195,8 @@ class EpisodeTerms:
         """``(report (M,), episode {metric: (M,)})``: the active envs among the ended ``ids``
         and their episode records (call before the envs are reset)."""
         s, dt = state, self.cfg.step_dt
-        report = ids[s.active[ids]] if ids.numel() else ids
+        # every env is active under the curricula: no mask (a host sync on a GPU)
+        report = ids[s.active[ids]] if ids.numel() and self.idle_envs else ids
         succ = s.reached[report]
         steps = s.episode_steps[report].float()
         arrival = s.arrival_steps[report].float() * dt

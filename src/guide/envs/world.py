@@ -275,8 +275,10 @@ class GoalFields:
                 found = flat.any(dim=1)
                 score = torch.rand(flat.shape, generator=generator, device=dev) * flat
                 cell = score.argmax(dim=1)
-                goal_ids[todo[found]] = g[found]
-                spawn_cell[todo[found]] = cell[found]
+                # unmasked writes (the others keep their values): one host sync per attempt,
+                # the size of what is left
+                goal_ids[todo] = torch.where(found, g, goal_ids[todo])
+                spawn_cell[todo] = torch.where(found, cell, spawn_cell[todo])
                 todo = todo[~found]
             if todo.numel():
                 raise ValueError(

@@ -45,7 +45,12 @@ from guide.contracts import (
 from guide.networks import odometry
 from guide.networks.layers import AttentionBlock, CrossAttention, GroupedLinear, GroupedMLP, mlp
 from guide.networks.scaling import InputScaling
-from guide.networks.sequence import depth_window_index, gru_scan_with_resets
+from guide.networks.sequence import (
+    FragmentLayout,
+    depth_window_index,
+    fragment_layout,
+    gru_scan_with_resets,
+)
 
 log = logging.getLogger(__name__)
 
@@ -615,14 +620,15 @@ class GuideActorCritic(nn.Module):
         tb = t_len * b
         flat = _flattener(obs_seq, t_len, b)
         prop_low = flat("prop_low")
-        z_p, h_p, anchors, pose = self._prop_sequence(obs_seq, state, reset)
+        layout = fragment_layout(reset)  # shared by both GRU scans: one host sync
+        z_p, h_p, anchors, pose = self._prop_sequence(obs_seq, state, reset, layout)
         z_p_flat = z_p.reshape(tb, -1)
         window = self._depth_windows(obs_seq, reset, compact, reencode_depth).reshape(
             tb, self.n_frames, -1
         )
         c = self.cross(z_p_flat, self._depth_tokens(window))
         z_s, h_s = gru_scan_with_resets(
-            self.spatial_gru, c.view(t_len, b, -1), state["h_spatial"], reset
+            self.spatial_gru, c.view(t_len, b, -1), state["h_spatial"], reset, layout
         )
 
         gt_g, gt_s = (flat(k) for k in ORACLE_KEYS) if self.spec.gt_train else (None, None)
@@ -649,11 +655,11 @@ class GuideActorCritic(nn.Module):
 
     def _prop_sequence(
         self, obs_seq: Mapping[str, torch.Tensor], state: Mapping[str, torch.Tensor],
-        reset: torch.Tensor,
+        reset: torch.Tensor, layout: FragmentLayout | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor], torch.Tensor | None]:
         """Proprio branch over (T, B): ``(z_p (T, B, Hp), h_last (B, Hp), anchors {k: (T, B,
         3)}, poses (T, B, 3) or None)``; ``state`` (``h_prop``, ``pose``) already reset where
-        ``reset[0]``."""
+        ``reset[0]``; ``layout``: ``fragment_layout(reset)`` if the caller has it."""
         t_len, b = reset.shape
         flat = _flattener(obs_seq, t_len, b)
         sc = self.scaling
@@ -662,7 +668,9 @@ class GuideActorCritic(nn.Module):
             sc.frames(self._high(flat("prop_high"))),
             sc.pose(flat("goal0")),
         )
-        z_p, h_p = gru_scan_with_resets(self.prop_gru, tok.view(t_len, b, -1), state["h_prop"], reset)
+        z_p, h_p = gru_scan_with_resets(
+            self.prop_gru, tok.view(t_len, b, -1), state["h_prop"], reset, layout
+        )
         z_flat = z_p.reshape(t_len * b, -1)
         anchors = {k: head(z_flat).view(t_len, b, 3) for k, head in self.anchor_heads.items()}
         pose = None

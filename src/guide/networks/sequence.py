@@ -15,8 +15,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+FragmentLayout = tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]
+"""``(frag, pos, first_env, length)`` of :func:`fragment_layout`."""
 
-def fragment_layout(starts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+
+def fragment_layout(starts: torch.Tensor) -> FragmentLayout:
     """Fragment bookkeeping for a (T, B) sequence.
 
     Args:
@@ -28,21 +31,31 @@ def fragment_layout(starts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, t
         pos: (B*T,) long, position of each element inside its fragment.
         first_env: (K,) long, the env of a fragment whose start is t = 0, else -1.
         length: the longest fragment, in steps.
+
+    One host sync (the fragment count K and ``length`` size the packed batch, read together).
     """
     t_len, b = starts.shape
     s = starts.t().reshape(-1).clone()
     s[::t_len] = True  # each env's first element starts a fragment
     frag = torch.cumsum(s.long(), 0) - 1
-    start_idx = torch.nonzero(s).squeeze(1)  # (K,)
-    pos = torch.arange(b * t_len, device=starts.device) - start_idx[frag]
+    idx = torch.arange(b * t_len, device=starts.device)
+    # index of the first element of each element's fragment (starts are increasing)
+    start_of = torch.cummax(torch.where(s, idx, torch.zeros_like(idx)), 0).values
+    pos = idx - start_of
+    k, longest = torch.stack([s.sum(), pos.max()]).tolist()
+    # every fragment id occurs, and all of a fragment's elements write the same start index
+    start_idx = torch.empty(k, dtype=torch.long, device=starts.device).scatter_(0, frag, start_of)
     is_first = (start_idx % t_len) == 0
     first_env = torch.where(is_first, start_idx // t_len, torch.full_like(start_idx, -1))
-    length = int(pos.max().item()) + 1
-    return frag, pos, first_env, length
+    return frag, pos, first_env, int(longest) + 1
 
 
 def gru_scan_with_resets(
-    gru: nn.GRU, x: torch.Tensor, h0: torch.Tensor, starts: torch.Tensor
+    gru: nn.GRU,
+    x: torch.Tensor,
+    h0: torch.Tensor,
+    starts: torch.Tensor,
+    layout: FragmentLayout | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Run a 1-layer ``nn.GRU`` over (T, B, D) inputs, zeroing the hidden state at resets.
 
@@ -52,13 +65,15 @@ def gru_scan_with_resets(
         h0: (B, H) hidden state before step 0 (already reset where ``starts[0]``).
         starts: (T, B) bool; True at t means the hidden state is zero before step t (t > 0).
             ``starts[0]`` is ignored (h0 is used as given).
+        layout: ``fragment_layout(starts)`` when the caller already has it (several scans over
+            the same resets share it: one host sync instead of one per scan).
 
     Returns:
         out: (T, B, H) outputs (= hidden state after each step).
         h_last: (B, H) hidden state after step T-1.
     """
     t_len, b, d = x.shape
-    frag, pos, first_env, length = fragment_layout(starts)
+    frag, pos, first_env, length = fragment_layout(starts) if layout is None else layout
     k = first_env.shape[0]
     hdim = h0.shape[-1]
     x_bt = x.transpose(0, 1).reshape(b * t_len, d)

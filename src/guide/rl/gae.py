@@ -98,11 +98,13 @@ def combine_advantages(
         )
     combined = (advantages * weights.to(advantages)).sum(-1)
     c64 = combined.double()
-    stats = torch.stack([c64.sum(), (c64 * c64).sum(), c64.new_tensor(float(c64.numel()))])
+    n = torch.full((), float(c64.numel()), dtype=torch.float64, device=c64.device)
+    stats = torch.stack([c64.sum(), (c64 * c64).sum(), n])
     if all_reduce is not None:
         stats = all_reduce(stats)
     total, sq, count = stats[0], stats[1], stats[2]
-    if count < 2:
+    # the count is known on the host unless it is summed over ranks (then one host read)
+    if (c64.numel() if all_reduce is None else count) < 2:
         raise ValueError("advantage normalisation needs at least 2 samples")
     mean = total / count
     var = (sq - count * mean**2).clamp_min(0.0) / (count - 1)

@@ -37,12 +37,14 @@ class ValueNormalizer:
     def update(self, x: Tensor, all_reduce: Callable[[Tensor], Tensor] | None = None) -> None:
         """Fold the samples ``x (..., G)`` into the statistics (``all_reduce`` sums over ranks)."""
         x = x.detach().double().reshape(-1, self.mean.numel())
-        stats = torch.cat([x.sum(0), (x * x).sum(0), x.new_tensor([float(x.shape[0])])])
+        count = torch.full((1,), float(x.shape[0]), dtype=torch.float64, device=x.device)
+        stats = torch.cat([x.sum(0), (x * x).sum(0), count])
         if all_reduce is not None:
             stats = all_reduce(stats)
         g = self.mean.numel()
         n = stats[-1]
-        if n < 1:
+        # the count is known on the host unless it is summed over ranks (then one host read)
+        if (x.shape[0] if all_reduce is None else n) < 1:
             return
         b_mean = stats[:g] / n
         b_var = (stats[g : 2 * g] / n - b_mean**2).clamp_min(0.0)

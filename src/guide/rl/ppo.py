@@ -29,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
@@ -90,8 +90,9 @@ class BatchLoss:
     """The model's anchor loss (scalar)."""
     estimation_terms: dict[str, Any]
     """Per-head anchor losses, when the model reports them."""
-    kl: float
-    """Mean ``KL(acting policy || current policy)`` over the batch (all ranks)."""
+    kl: Tensor
+    """Mean ``KL(acting policy || current policy)`` over the batch (all ranks), a 0-d tensor
+    (read on the host once per mini-batch, with the NaN guard: :meth:`PPO._backward_synced`)."""
     ratio: Tensor
     """``(T, B)`` probability ratios (for the clip fraction)."""
     std: Tensor
@@ -273,6 +274,11 @@ class PPO:
 
         Returns mean statistics (``loss/*``, ``policy/*``); raises :class:`NonFiniteLossError`
         (before any non-finite step is applied) when a loss or gradient is NaN / inf.
+
+        Host syncs: one per mini-batch (:meth:`_backward_synced` reads the KL, which sets this
+        step's learning rate, together with the NaN guard's flags) plus the recurrent replay's
+        fragment layout inside ``evaluate``; the statistics stay on the device, summed in
+        float64 (as Python floats would be), and are read once, in :meth:`_summary`.
         """
         c = self.cfg
         params = [p for p in self.model.parameters() if p.requires_grad]
@@ -281,20 +287,32 @@ class PPO:
                 storage.returns, self.dist.all_reduce_sum if self.dist.enabled else None
             )
         self.model.train()
-        sums: dict[str, float] = {}
+        names: tuple[str, ...] = ()
+        sums: Tensor | None = None
         n_batches, replay_kl = 0, float("nan")
         for i, mb in enumerate(storage.mini_batches(c.num_mini_batches, c.num_epochs, generator)):
             loss = self.batch_loss(mb)
-            if i == 0:  # before any step: the update must replay the acting policy (~0)
-                replay_kl = loss.kl
-            if not self.actor_frozen:
-                self._adapt_lr(loss.kl)
-            with_grad, parts = self._backward_synced(loss, params, *divmod(i, c.num_mini_batches))
+
+            def on_kl(kl: float, first: bool = i == 0) -> None:
+                nonlocal replay_kl
+                if first:  # before any step: the update must replay the acting policy (~0)
+                    replay_kl = kl
+                if not self.actor_frozen:
+                    self._adapt_lr(kl)
+
+            with_grad, parts = self._backward_synced(
+                loss, params, *divmod(i, c.num_mini_batches), on_kl=on_kl
+            )
             grad_norm, critic_norm = self._clip_and_step(with_grad)
-            for k, v in self._batch_stats(loss, parts, grad_norm, critic_norm).items():
-                sums[k] = sums.get(k, 0.0) + v
+            stats = self._batch_stats(loss, parts, grad_norm, critic_norm)
+            if sums is not None and tuple(stats) != names:
+                raise RuntimeError(f"mini-batch statistics changed: {tuple(stats)} vs {names}")
+            names = tuple(stats)
+            # float32 values, summed in float64: the sums Python floats would give
+            vec = torch.stack([v.reshape(()) for v in stats.values()]).double()
+            sums = vec if sums is None else sums + vec
             n_batches += 1
-        return self._summary(sums, n_batches, replay_kl)
+        return self._summary(names, sums, n_batches, replay_kl)
 
     def batch_loss(self, mb: MiniBatch) -> BatchLoss:
         """The PPO loss of one mini-batch: clipped surrogate, value loss per critic, entropy,
@@ -302,9 +320,9 @@ class PPO:
         c = self.cfg
         out = self.model.evaluate(mb.obs, mb.state0, mb.done_prev, mb.actions)
         std = out.log_std.exp().expand_as(out.mean)
-        with torch.no_grad():
+        with torch.no_grad():  # stays on the device: read with the NaN guard's flags
             kl_local = gaussian_kl(mb.old_mean, mb.old_std, out.mean, std).mean()
-            kl = float(self.dist.all_reduce_mean(kl_local))
+            kl = self.dist.all_reduce_mean(kl_local)
         adv = mb.advantages
         ratio = torch.exp(out.log_prob - mb.old_log_probs)
         surrogate = -torch.min(ratio * adv, ratio.clamp(1.0 - c.clip, 1.0 + c.clip) * adv).mean()
@@ -341,11 +359,22 @@ class PPO:
         return v_err.mean(dim=(0, 1))
 
     def _backward_synced(
-        self, loss: BatchLoss, params: list[Tensor], epoch: int, batch: int
+        self,
+        loss: BatchLoss,
+        params: list[Tensor],
+        epoch: int,
+        batch: int,
+        on_kl: Callable[[float], None] | None = None,
     ) -> tuple[list[Tensor], Tensor]:
         """Backward, then one all-reduce of the gradients and the loss parts (several ranks),
-        the NaN guard, and the averaged gradients written back. Returns the parameters with a
+        the NaN guard, and (several ranks) the averaged gradients written back. Returns the
+        parameters with a
         gradient and the reduced loss parts ``(4,)`` (:data:`LOSS_PARTS` order).
+
+        The mini-batch's one host sync: the KL and the finiteness of the loss parts and of the
+        gradient are read together, after the backward pass has been queued; ``on_kl(kl)``
+        (the learning-rate rule, which this step's ``optimizer.step`` needs) is called with
+        the KL before the guard decides.
 
         Raises :class:`NonFiniteLossError` naming the non-finite loss terms (or the gradient)."""
         self.optimizer.zero_grad(set_to_none=True)
@@ -359,20 +388,28 @@ class PPO:
         if self.dist.enabled:
             flat = self.dist.all_reduce_mean(flat)
         parts = flat[-len(LOSS_PARTS) :]
-        if not torch.isfinite(parts).all():
-            bad = [name for name, v in zip(LOSS_PARTS, parts) if not torch.isfinite(v)]
+        read = torch.cat([
+            loss.kl.detach().double().reshape(1), torch.isfinite(parts).double(),
+            torch.isfinite(flat).all().double().reshape(1),
+        ]).tolist()  # fmt: skip
+        kl, parts_finite, grad_finite = read[0], read[1:-1], read[-1]
+        if on_kl is not None:
+            on_kl(kl)
+        if not all(parts_finite):
+            bad = [name for name, ok in zip(LOSS_PARTS, parts_finite) if not ok]
             raise NonFiniteLossError(
                 f"non-finite loss ({', '.join(bad)}) in epoch {epoch}, mini-batch {batch}"
             )
-        if not torch.isfinite(flat).all():
+        if not grad_finite:
             raise NonFiniteLossError(
                 f"non-finite gradient in epoch {epoch}, mini-batch {batch} (losses were finite)"
             )
-        offset = 0
-        for p in with_grad:
-            n = p.numel()
-            p.grad.copy_(flat[offset : offset + n].view_as(p))
-            offset += n
+        if self.dist.enabled:  # one process: flat is the gradients themselves (no copy back)
+            offset = 0
+            for p in with_grad:
+                n = p.numel()
+                p.grad.copy_(flat[offset : offset + n].view_as(p))
+                offset += n
         return with_grad, parts
 
     def _clip_and_step(self, with_grad: list[Tensor]) -> tuple[Tensor, Tensor]:
@@ -393,33 +430,45 @@ class PPO:
 
     def _batch_stats(
         self, loss: BatchLoss, parts: Tensor, grad_norm: Tensor, critic_norm: Tensor
-    ) -> dict[str, float]:
-        """Statistics of one mini-batch (``parts``: the reduced loss terms)."""
+    ) -> dict[str, Tensor]:
+        """Statistics of one mini-batch as float32 0-d tensors on the device (``parts``: the
+        reduced loss terms); :meth:`update` sums them and :meth:`_summary` reads them once."""
         with torch.no_grad():
             clip_frac = ((loss.ratio - 1.0).abs() > self.cfg.clip).float().mean()
-        stats = {f"loss/{name}": float(v) for name, v in zip(LOSS_PARTS, parts)}
+        parts = parts.detach().float()
+        stats = {f"loss/{name}": parts[j] for j, name in enumerate(LOSS_PARTS)}
         stats.update({
-            "policy/kl": loss.kl,
-            "policy/clip_fraction": float(clip_frac),
-            "policy/grad_norm": float(grad_norm),
-            "policy/critic_grad_norm": float(critic_norm),
-            "policy/mean_std": float(loss.std.detach().mean()),
+            "policy/kl": loss.kl.detach().float(),
+            "policy/clip_fraction": clip_frac,
+            "policy/grad_norm": grad_norm.detach().float(),
+            "policy/critic_grad_norm": critic_norm.detach().float(),
+            "policy/mean_std": loss.std.detach().mean().float(),
         })  # fmt: skip
-        for name, v in zip(self.group_names, loss.value_per_group.detach()):
-            stats[f"loss/value_{name}"] = float(v)
+        per_group = loss.value_per_group.detach().float()
+        for j, name in enumerate(self.group_names):
+            stats[f"loss/value_{name}"] = per_group[j]
         for k, v in loss.estimation_terms.items():
-            stats[f"loss/estimation_{k}"] = float(torch.as_tensor(v).detach().float().mean())
+            stats[f"loss/estimation_{k}"] = torch.as_tensor(v).detach().float().mean()
         return stats
 
-    def _summary(self, sums: dict[str, float], n_batches: int, replay_kl: float) -> dict:
-        """Mean statistics over the mini-batches, the replay KL of the first one, the learning
-        rate and the value normaliser's return statistics."""
-        result = {k: v / max(n_batches, 1) for k, v in sums.items()}
+    def _summary(
+        self, names: tuple[str, ...], sums: Tensor | None, n_batches: int, replay_kl: float
+    ) -> dict:
+        """Mean statistics over the mini-batches (``sums (S,)`` float64 of the statistics
+        ``names``), the replay KL of the first one, the learning rate and the value
+        normaliser's return statistics: one host read for all of them."""
+        vec = [] if sums is None else [sums]
+        norm = self.value_norm
+        if norm is not None:
+            vec += [norm.mean.double(), norm.std.double()]
+        values = torch.cat(vec).tolist() if vec else []
+        result = {k: v / max(n_batches, 1) for k, v in zip(names, values)}
         result["policy/replay_kl"] = replay_kl
         result["policy/learning_rate"] = self.learning_rate
-        if self.value_norm is not None:
-            norm = self.value_norm
-            for name, m, sd in zip(self.group_names, norm.mean.tolist(), norm.std.tolist()):
+        if norm is not None:
+            g = len(self.group_names)
+            means, stds = values[len(names) : len(names) + g], values[len(names) + g :]
+            for name, m, sd in zip(self.group_names, means, stds):
                 result[f"value/return_mean_{name}"] = m
                 result[f"value/return_std_{name}"] = sd
         return result

@@ -192,13 +192,17 @@ class Runner:
         then compute the returns and advantages.
 
         Returns rollout statistics: mean per-step reward per term and group, anchor errors,
-        episode metrics of the episodes that ended, env log values, timing.
+        episode metrics of the episodes that ended, the env's log of the last step, timing.
+
+        Nothing in the loop reads the device: the statistics are summed there and read
+        once, after the rollout (the env's ``extras["log"]`` is computed when read, so only the
+        last step's is).
         """
         self.model.eval()
         self.state = self.ppo.start_rollout(self.obs, self.state)
         sums: dict[str, Tensor] = {}
         episode: dict[str, list[Tensor]] = {}
-        env_log: dict[str, float] = {}
+        env_log: Mapping[str, float] = {}
         env_time = 0.0
         t_start = time.perf_counter()
 
@@ -228,18 +232,20 @@ class Runner:
             for k, v in extras.get("episode", {}).items():
                 if isinstance(v, Tensor) and v.numel():
                     episode.setdefault(k, []).append(v.detach().float().reshape(-1))
-            for k, v in extras.get("log", {}).items():
-                env_log[k] = float(v)
+            env_log = extras.get("log", env_log)
             self.obs = next_obs
             self.last_done = done
         self.ppo.compute_returns(self.obs)
         collect_s = time.perf_counter() - t_start
-        stats = {k: float(v) / self.cfg.num_steps for k, v in sums.items()}
-        for k, vs in episode.items():
-            stats[f"episode/{k}"] = float(torch.cat(vs).mean())
+        # one host read: the per-step sums and the ended episodes' means (float32 values)
+        means = [torch.cat(vs).mean() for vs in episode.values()]
+        values = torch.stack(list(sums.values()) + means).tolist() if sums or means else []
+        stats = {k: v / self.cfg.num_steps for k, v in zip(sums, values)}
+        for k, v in zip(episode, values[len(sums) :]):
+            stats[f"episode/{k}"] = v
         stats["episode/count"] = float(sum(len(v) for v in next(iter(episode.values()), [])))
         for k, v in env_log.items():
-            stats[f"env/{k}"] = v
+            stats[f"env/{k}"] = float(v)
         stats["perf/collect_s"] = collect_s
         stats["perf/env_s"] = env_time
         return stats
@@ -451,6 +457,8 @@ class Runner:
         return self._stop
 
     def _stop_all(self, timed_out: bool = False) -> bool:
+        if not self.dist.enabled:  # one process: no device round trip
+            return self._stop or timed_out
         # every rank must take the same decision (a checkpoint save is collective)
         flag = torch.tensor([1.0 if (self._stop or timed_out) else 0.0], device=self.device)
         return bool(self.dist.all_reduce_sum(flag) > 0)

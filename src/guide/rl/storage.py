@@ -236,7 +236,11 @@ class RolloutStorage:
         assert self.actions is not None and self.action_mean is not None
         assert self.action_std is not None
         for _ in range(num_epochs):
-            perm = torch.randperm(self.num_envs, generator=generator).to(self.device)
+            perm = torch.randperm(self.num_envs, generator=generator)  # CPU generator
+            if self.device.type == "cuda":  # an asynchronous copy (a blocking one syncs)
+                perm = perm.pin_memory().to(self.device, non_blocking=True)
+            else:
+                perm = perm.to(self.device)
             for ids in perm.tensor_split(num_mini_batches):
                 yield MiniBatch(
                     env_ids=ids,

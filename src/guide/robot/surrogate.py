@@ -158,6 +158,11 @@ class SurrogateLocomotion:
         self._footprint_radius = float(torch.linalg.vector_norm(self._footprint_b, dim=-1).max())
         self._default_q = kinematics.default_joint_pos(dev)
         self._stand_h = self.gait.stand_height
+        # constants of reset and of the collision path, made on the device once (a host to
+        # device copy in the step would be a stream sync on a GPU)
+        self._cand = _candidates(dev)
+        self._bias_scale = torch.tensor([cfg.bias_lin, cfg.bias_lin, cfg.bias_yaw], **f32)
+        self._gravity_down = torch.tensor([0.0, 0.0, -1.0], **f32)
         # --- state
         self.xy = torch.zeros(n, 2, **f32)
         self.yaw = torch.zeros(n, **f32)
@@ -224,7 +229,7 @@ class SurrogateLocomotion:
             raise ValueError(f"pose_w must be ({ids.shape[0]}, 3), got {tuple(pose_w.shape)}")
         if ids.numel() == 0:
             return
-        if int(ids.min()) < 0 or int(ids.max()) >= self.num_envs:
+        if bool(((ids < 0) | (ids >= self.num_envs)).any()):  # one host sync
             raise ValueError(f"env_ids must be in [0, {self.num_envs - 1}]")
         c = self.cfg
         m = ids.shape[0]
@@ -239,8 +244,7 @@ class SurrogateLocomotion:
         lin = between(c.lin_acc_max, u[:, _U_LIN])
         self.acc_lim[ids] = torch.stack([lin, lin, between(c.yaw_acc_max, u[:, _U_YAW])], -1)
         self.gain[ids] = 1 + c.gain_error * (2 * u[:, _U_GAIN] - 1)
-        bias_scale = torch.tensor([c.bias_lin, c.bias_lin, c.bias_yaw], device=self.device)
-        self.bias[ids] = bias_scale * (2 * u[:, _U_BIAS] - 1)
+        self.bias[ids] = self._bias_scale * (2 * u[:, _U_BIAS] - 1)
         self.gyro_bias[ids] = c.gyro_bias * (2 * u[:, _U_GYRO] - 1)
         self.noise_off[ids] = (u[:, _U_OFF] * _NOISE_ROWS).to(torch.int64) % _NOISE_ROWS
         self.noise_stride[ids] = 2 * (u[:, _U_STRIDE] * (_NOISE_ROWS // 2)).to(torch.int64) + 1
@@ -269,7 +273,7 @@ class SurrogateLocomotion:
         self.step_count[ids] = 0
         frame = torch.zeros(m, PROPRIO_DIM, device=self.device)
         frame[:, PROPRIO_SLICES["ang_vel_b"]] = self.gyro_bias[ids]
-        frame[:, PROPRIO_SLICES["gravity_b"]] = torch.tensor([0.0, 0.0, -1.0], device=self.device)
+        frame[:, PROPRIO_SLICES["gravity_b"]] = self._gravity_down
         frame[:, PROPRIO_SLICES["q"]] = q
         frame[:, PROPRIO_SLICES["q_target_prev"]] = self.q_target[ids]
         self.last_frame[ids] = frame
@@ -342,22 +346,35 @@ class SurrogateLocomotion:
         """``(H,)`` long envs whose footprint, on the free motion ``xy (N, K, 2)``, ``yaw
         (N, K)``, is in an obstacle at the end of some 50 Hz block. Broad phase: only envs
         nearer an obstacle than the footprint radius plus their travel ``|vel_w (N, K, 2)| dt``
-        (plus two cells) are tested."""
+        (plus two cells) can hit.
+
+        On a CPU only those envs are tested (two host syncs: which are near, which hit); on a
+        GPU every env's footprint is tested and masked by the broad phase (one sync, the
+        same envs)."""
         c, kk = self.cfg, self.substeps
         travel = torch.linalg.vector_norm(vel_w, dim=-1).sum(1) * self.dt
         margin = self._footprint_radius + travel + 2 * self.collision.resolution
-        risky = torch.nonzero(self.collision.clearance(self.xy[:, None])[:, 0] < margin)[:, 0]
+        near = self.collision.clearance(self.xy[:, None])[:, 0] < margin
+        ends = slice(c.control_decimation - 1, kk, c.control_decimation)
+        if self.device.type != "cpu":
+            hit = self._footprint_hits(xy[:, ends], yaw[:, ends], None)
+            return torch.nonzero(near & hit)[:, 0]
+        risky = torch.nonzero(near)[:, 0]
         if not risky.numel():
             return risky
-        ends = slice(c.control_decimation - 1, kk, c.control_decimation)
-        ry = yaw[risky, ends]  # (R, B) pose at every block end
-        cr, sr = torch.cos(ry)[..., None], torch.sin(ry)[..., None]
-        pts = self._footprint_b
-        pxy = xy[risky, ends]
-        px = pxy[..., None, 0] + cr * pts[:, 0] - sr * pts[:, 1]
-        py = pxy[..., None, 1] + sr * pts[:, 0] + cr * pts[:, 1]
-        hit = self.collision.occupied(torch.stack([px, py], -1), risky).flatten(1).any(1)
+        hit = self._footprint_hits(xy[risky, ends], yaw[risky, ends], risky)
         return risky[hit]
+
+    def _footprint_hits(
+        self, xy: torch.Tensor, yaw: torch.Tensor, env_ids: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``(M,)`` bool: the footprint at any of the poses ``xy (M, B, 2)``, ``yaw (M, B)``
+        of envs ``env_ids`` (None: all) is in an obstacle."""
+        cr, sr = torch.cos(yaw)[..., None], torch.sin(yaw)[..., None]
+        pts = self._footprint_b
+        px = xy[..., None, 0] + cr * pts[:, 0] - sr * pts[:, 1]
+        py = xy[..., None, 1] + sr * pts[:, 0] + cr * pts[:, 1]
+        return self.collision.occupied(torch.stack([px, py], -1), env_ids).flatten(1).any(1)
 
     def _collide(
         self,
@@ -384,7 +401,7 @@ class SurrogateLocomotion:
         tgt = target[ids]
         ou = ou_traj[ids] * moving[ids, None, None]
         tiles = self.collision.env_tile[ids]
-        cand = _candidates(self.device)
+        cand = self._cand
         out_v, out_tw, out_xy, out_yaw = [], [], [], []
         collided = torch.zeros(ids.shape[0], dtype=torch.bool, device=self.device)
         fell = torch.zeros(ids.shape[0], dtype=torch.bool, device=self.device)
@@ -447,8 +464,8 @@ class SurrogateLocomotion:
         ``[x, y, yaw]``, ``choice (M,)`` index into the candidates, ``hit (M, 2, 4)`` bool per
         rotation x translation``)``."""
         x_first = dxy[:, 0].abs() >= dxy[:, 1].abs()
-        kx = torch.where(x_first[:, None], cand.trans_x, cand.trans_x[[0, 2, 1, 3]])  # (M, 4)
-        ky = torch.where(x_first[:, None], cand.trans_y, cand.trans_y[[0, 2, 1, 3]])
+        kx = torch.where(x_first[:, None], cand.trans_x, cand.trans_x_swap)  # (M, 4)
+        ky = torch.where(x_first[:, None], cand.trans_y, cand.trans_y_swap)
         # footprint at the end pose of the 4 translations x 2 rotations
         pts = self._footprint_b  # (P, 2)
         yaws = torch.stack([yaw + dyaw, yaw], -1)  # (M, 2)
@@ -766,6 +783,10 @@ class _Candidates(NamedTuple):
     """(4,) x kept by the translations full, x-only, y-only, none."""
     trans_y: torch.Tensor
     """(4,) y kept by the same."""
+    trans_x_swap: torch.Tensor
+    """(4,) ``trans_x`` with the two slides swapped (``[0, 2, 1, 3]``: y is the larger axis)."""
+    trans_y_swap: torch.Tensor
+    """(4,) ``trans_y`` with the two slides swapped."""
     trans: torch.Tensor
     """(8,) long translation of each candidate."""
     rot: torch.Tensor
@@ -776,9 +797,13 @@ class _Candidates(NamedTuple):
 
 def _candidates(dev: torch.device) -> _Candidates:
     t_idx = {"full": 0, "slide1": 1, "slide2": 2, "none": 3}
+    trans_x, trans_y = [1.0, 1.0, 0.0, 0.0], [1.0, 0.0, 1.0, 0.0]  # full, x-only, y-only, none
+    swap = [0, 2, 1, 3]
     return _Candidates(
-        trans_x=torch.tensor([1.0, 1.0, 0.0, 0.0], device=dev),  # full, x-only, y-only, none
-        trans_y=torch.tensor([1.0, 0.0, 1.0, 0.0], device=dev),
+        trans_x=torch.tensor(trans_x, device=dev),
+        trans_y=torch.tensor(trans_y, device=dev),
+        trans_x_swap=torch.tensor([trans_x[i] for i in swap], device=dev),
+        trans_y_swap=torch.tensor([trans_y[i] for i in swap], device=dev),
         trans=torch.tensor([t_idx[t] for t in _CAND_TRANS], device=dev),
         rot=torch.tensor([0 if r else 1 for r in _CAND_ROT], device=dev),
         rot_keep=torch.tensor(_CAND_ROT, device=dev, dtype=torch.float32),

@@ -44,6 +44,25 @@ def crop_pixel_dirs(cfg: CameraConfig, device: torch.device | str = "cpu") -> to
     return d.to(device=device, dtype=torch.float32)
 
 
+_MOUNTS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def _mount(
+    cfg: CameraConfig, device: torch.device, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(pos_b (3,), R_bc (3, 3))`` of the camera mount on ``device`` (cached: a host to
+    device copy every render would be a stream sync on a GPU)."""
+    key = (tuple(cfg.pos_b), cfg.pitch_deg, device, dtype)
+    out = _MOUNTS.get(key)
+    if out is None:
+        out = (
+            torch.tensor(cfg.pos_b, device=device, dtype=dtype),
+            camera_rotation_b(cfg).to(device=device, dtype=dtype),
+        )
+        _MOUNTS[key] = out
+    return out
+
+
 def camera_pose_w(
     cfg: CameraConfig, base_pos_w: torch.Tensor, base_rot_w: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -57,9 +76,7 @@ def camera_pose_w(
     Returns:
         ``(origin_w (N, 3), rot_wc (N, 3, 3))``: optical centre [m] and camera -> world rotation.
     """
-    dev, dt = base_pos_w.device, base_pos_w.dtype
-    pos_b = torch.tensor(cfg.pos_b, device=dev, dtype=dt)
-    r_bc = camera_rotation_b(cfg).to(device=dev, dtype=dt)
+    pos_b, r_bc = _mount(cfg, base_pos_w.device, base_pos_w.dtype)
     origin = base_pos_w + base_rot_w @ pos_b
     rot = base_rot_w @ r_bc
     return origin, rot

@@ -416,18 +416,22 @@ class DepthRenderer:
         tiles = tiles.to(device=self.device)
         if n == 0:
             return pos, rot, tiles.to(torch.int32)
-        if not bool(torch.isfinite(pos).all()) or not bool(torch.isfinite(rot).all()):
+        ortho = (rot.transpose(1, 2) @ rot - torch.eye(3, device=self.device)).abs().amax((1, 2))
+        # every check in one host read; the messages' details are read only on failure
+        finite, orthonormal, lo, hi = torch.stack([
+            (torch.isfinite(pos).all() & torch.isfinite(rot).all()).long(),
+            (ortho <= 1e-3).all().long(), tiles.min().long(), tiles.max().long(),
+        ]).tolist()  # fmt: skip
+        if not finite:
             bad = (~torch.isfinite(pos).all(1)) | (~torch.isfinite(rot).flatten(1).all(1))
             raise ValueError(
                 f"non-finite base pose (NaN/inf) for envs {bad.nonzero().flatten()[:8].tolist()}"
             )
-        ortho = (rot.transpose(1, 2) @ rot - torch.eye(3, device=self.device)).abs().amax((1, 2))
-        if bool((ortho > 1e-3).any()):
+        if not orthonormal:
             raise ValueError(
                 "base_rot_w must be rotation matrices (R^T R = I); worst deviation "
                 f"{float(ortho.max()):.3g} at env {int(ortho.argmax())}"
             )
-        lo, hi = int(tiles.min()), int(tiles.max())
         if lo < 0 or hi >= self.num_tiles:
             raise ValueError(f"tile_ids must be in [0, {self.num_tiles}), got range [{lo}, {hi}]")
         return pos, rot, tiles.to(torch.int32)

@@ -152,7 +152,7 @@ class TorchDepthNoise:
         if clip is not None:
             d = d.clamp(float(clip[0]), float(clip[1]))
         if do_d:
-            dropped = torch.tensor(far_m, device=self.device)
+            dropped = torch.full((), far_m, device=self.device)  # no host-to-device copy
             if do_q:
                 dropped = torch.floor(dropped * (1.0 / c.quant_step) + 0.5) * c.quant_step
             if clip is not None:

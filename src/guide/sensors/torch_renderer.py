@@ -81,10 +81,15 @@ class TorchBoxRenderer:
                 f"render needs base_pos_w (N, 3), base_rot_w (N, 3, 3), tile_ids (N,); got "
                 f"{tuple(pos.shape)}, {tuple(rot.shape)}, {tuple(tiles.shape)}"
             )
-        if n and (int(tiles.min()) < 0 or int(tiles.max()) >= self.num_tiles):
-            raise ValueError(f"tile_ids must be in [0, {self.num_tiles})")
-        if n and not (torch.isfinite(pos).all() and torch.isfinite(rot).all()):
-            raise ValueError("non-finite base pose (NaN/inf)")
+        if n:  # both checks in one host read
+            bad_tile, bad_pose = torch.stack([
+                (tiles.min() < 0) | (tiles.max() >= self.num_tiles),
+                ~(torch.isfinite(pos).all() & torch.isfinite(rot).all()),
+            ]).tolist()  # fmt: skip
+            if bad_tile:
+                raise ValueError(f"tile_ids must be in [0, {self.num_tiles})")
+            if bad_pose:
+                raise ValueError("non-finite base pose (NaN/inf)")
         out = torch.empty((n, self.rays_per_frame), device=self.device)
         origin, rot_wc = camera_pose_w(self.cfg, pos, rot)
         p, k = self.rays_per_frame, self._lo.shape[1]
