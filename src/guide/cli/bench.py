@@ -17,6 +17,7 @@ import logging
 
 from guide.bench import FIGURES, format_table, get_bench_config, run_benchmarks, save_results
 from guide.bench.harness import resolve_only
+from guide.config.base import require_device
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         for key, fig in FIGURES.items():
             print(f"{key:<34} [{fig.unit}] by {fig.keyed_by}: {fig.text}")
         return 0
+    require_device(args.device)
     only = tuple(k for k in args.only.split(",") if k.strip())
     resolve_only(only)  # unknown keys fail before anything is built
     cfg = get_bench_config("quick" if args.quick else "full")

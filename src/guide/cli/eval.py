@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
+from pathlib import Path
 
+from guide.config.base import ConfigError, require_device
 from guide.config.eval import SETTINGS, EvalConfig
 
 
@@ -63,7 +66,46 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_output_file(path: str, option: str) -> None:
+    """Raise ConfigError unless ``path`` can be written as a file (its folder is created, a
+    probe file opened for appending and removed again when it was not there)."""
+    target = Path(path)
+    if target.is_dir():
+        raise ConfigError(f"{option} {path}: is a directory, not a file")
+    existed = target.exists()
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with open(target, "a"):
+            pass
+    except OSError as err:
+        raise ConfigError(f"{option} {path}: cannot write there ({err.strerror or err})") from err
+    if not existed:
+        target.unlink()
+
+
+def check_output_dir(path: str, option: str) -> None:
+    """Raise ConfigError unless files can be written in folder ``path`` (created)."""
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as err:
+        raise ConfigError(f"{option} {path}: cannot write there ({err.strerror or err})") from err
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Every output of the command is writable: checked before the first episode."""
+    for option in ("json", "markdown"):
+        if getattr(args, option):
+            check_output_file(getattr(args, option), f"--{option}")
+    if args.plots:
+        check_output_dir(args.plots, "--plots")
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run ``guide eval``. Exit codes (``guide.cli.errors``): 0 done; 2 bad input (options,
+    sizes, checkpoint, device, an output that cannot be written), all checked before the
+    first episode; 1 writing the results failed at the end (the tables are printed first)."""
     args = build_parser().parse_args(argv)
     if args.drive and not args.checkpoint:
         print("guide eval: --drive needs --checkpoint", file=sys.stderr)
@@ -71,6 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.stochastic and args.deterministic:
         print("guide eval: --stochastic and --deterministic exclude each other", file=sys.stderr)
         return 2
+    if args.samples < 0:
+        raise ConfigError(f"--samples must be >= 0, got {args.samples}")
+    require_device(args.device)
     from tqdm import tqdm
 
     from guide.eval.report import resolve_settings, run_benchmark, write_results
@@ -96,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as err:
         print(f"guide eval: {err}", file=sys.stderr)
         return 2
+    check_outputs(args)  # before the first episode
     bars: dict[str, tqdm] = {}
 
     def progress(name: str, done: int, total: int) -> None:
@@ -118,6 +164,10 @@ def main(argv: list[str] | None = None) -> int:
         args.backend,
         progress,
     )
-    md = write_results({row: results}, args.json, args.markdown, extra={"eval": vars(args)})
-    print(md)
+    print(write_results({row: results}))  # the tables first: a failed write loses nothing
+    try:
+        write_results({row: results}, args.json, args.markdown, extra={"eval": vars(args)})
+    except OSError as err:
+        print(f"guide eval: writing the results failed: {err}", file=sys.stderr)
+        return 1
     return 0

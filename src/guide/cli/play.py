@@ -12,9 +12,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 
 import numpy as np
 import torch
+
+from guide.config.base import require_device
 
 log = logging.getLogger(__name__)
 
@@ -153,12 +156,13 @@ def main(argv: list[str] | None = None) -> int:
     """Run ``guide play``; returns the exit status."""
     args = _parser().parse_args(argv)
     if args.steps < 1:
-        print("guide play: --steps must be >= 1")
+        print(f"guide play: --steps must be >= 1, got {args.steps}", file=sys.stderr)
         return 2
+    require_device(args.device)
     try:
         res = rollout(args)
     except ValueError as err:
-        print(f"guide play: {err}")
+        print(f"guide play: {err}", file=sys.stderr)
         return 2
     save_png(res, args.png)
     print(f"{res['result']} after {res['steps']} steps; wrote {args.png}")

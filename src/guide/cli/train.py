@@ -3,13 +3,28 @@
 ::
 
     guide train --preset P [--variant V] [--num-envs N] [--iterations K] [--device D]
-                [--seed S] [--out DIR] [--resume CKPT] [--<any.config.field> VALUE ...]
+                [--seed S] [--out DIR] [--resume CKPT] [--force] [--<any.config.field> VALUE ...]
 
 Every field of :class:`guide.config.rl.TrainConfig` can be overridden with its dotted, dashed
 name (tyro), e.g. ``--ppo.learning-rate 3e-4`` or ``--env.curriculum.terrain-levels 4``.
 ``--resume`` continues a run from its checkpoint (its config unless ``--preset`` is given;
 the iteration count, device and output options may change, the rest must match). Scale-out:
 ``torchrun --nproc-per-node 2 -m guide.cli.train --preset cpu`` (gloo on CPU, NCCL on CUDA).
+
+Run directories (:mod:`guide.workflows.rundir`): a run never writes into a folder that holds
+another run. ``--resume <run>/last.pt`` (a run's latest checkpoint) continues that run in its
+directory; ``--resume`` of an older checkpoint (``model_000005.pt``, an earlier stage's) or of
+one outside a run directory (``models/cpu-full.pt``) writes a new run directory beside it or
+under ``--out`` (the log says which). A named directory (``--out`` / ``--runner.run-name``)
+that exists and is not empty is refused unless the run continues there or ``--force`` is
+given (the earlier run's checkpoints, ``config.json`` and events are deleted first).
+
+Exit codes (:mod:`guide.cli.errors`): 0 done; 2 bad input (unknown preset / field,
+``--iterations`` < 1 or not above the resumed checkpoint's iteration, an unknown or absent
+device, a corrupt or mismatching checkpoint, an occupied run directory), checked before
+anything is written; 1 training stopped on a non-finite loss or the disk filled up; 130
+interrupted by Ctrl-C / SIGTERM after saving the checkpoint (a second signal stops at once,
+without one).
 """
 
 from __future__ import annotations
@@ -17,12 +32,12 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from pathlib import Path
 
 import torch
 
-from guide.config.base import ConfigError, override, to_dict
-from guide.config.rl import TRAIN_PRESETS, TrainConfig, get_train_config
+from guide.cli.errors import FAILURE, INTERRUPTED, OK
+from guide.config.base import ConfigError, override, require_device, to_dict
+from guide.config.rl import TRAIN_PRESETS, RunnerConfig, TrainConfig, get_train_config
 
 log = logging.getLogger("guide.train")
 
@@ -32,6 +47,9 @@ _SHORTCUTS = {
     "device": "runner.device",
     "out": "runner.out",
 }
+
+_RUN_DIR_FLAGS = ("--out", "--runner.out", "--runner.run-name", "--runner.run_name")
+"""Flags that name the run directory (else a resume picks it: guide.workflows.rundir)."""
 
 
 def _pre_parser() -> argparse.ArgumentParser:
@@ -44,6 +62,12 @@ def _pre_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="run seed")
     p.add_argument("--out", help="parent folder of run directories (runner.out)")
     p.add_argument("--resume", help="checkpoint to continue from (e.g. runs/<run>/last.pt)")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a run directory that holds another run, deleting that run's "
+        "checkpoints, config.json and TensorBoard events first",
+    )
     p.add_argument("-h", "--help", action="store_true")
     return p
 
@@ -60,6 +84,9 @@ def resolve_config(argv: list[str]) -> tuple[TrainConfig, argparse.Namespace]:
         from guide.workflows.factory import config_from_dict
 
         base = config_from_dict(load_checkpoint(known.resume)["config"])
+        # the run directory is chosen anew (guide.workflows.rundir), not the checkpoint's
+        default = RunnerConfig()
+        base = override(base, {"runner.out": default.out, "runner.run_name": default.run_name})
     else:
         raise ConfigError(f"--preset is required; valid presets: {', '.join(TRAIN_PRESETS)}")
     updates = {dotted: getattr(known, k) for k, dotted in _SHORTCUTS.items()}
@@ -75,6 +102,7 @@ def resolve_config(argv: list[str]) -> tuple[TrainConfig, argparse.Namespace]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``guide train``; returns the exit status (module docstring)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     known, _ = _pre_parser().parse_known_args(argv)
     if known.help:
@@ -84,75 +112,122 @@ def main(argv: list[str] | None = None) -> int:
         tyro.cli(TrainConfig, args=["--help"], prog="guide train")  # prints and exits
         return 0
     cfg, known = resolve_config(argv)
+    require_device(cfg.runner.device)
     from guide.rl.checkpoint import check_config, load_checkpoint
     from guide.rl.distributed import init_distributed
-    from guide.rl.runner import TrainingStopped
-    from guide.workflows.factory import default_run_dir, make_runner
 
     if cfg.runner.torch_threads > 0:
         torch.set_num_threads(cfg.runner.torch_threads)
     ctx, device = init_distributed(cfg.runner.device)
     if not ctx.is_main:
         logging.getLogger().setLevel(logging.WARNING)
-    if known.resume and known.out is None and not cfg.runner.run_name:
-        run_dir = Path(known.resume).resolve().parent  # continue in the run's own folder
-    else:
-        run_dir = default_run_dir(cfg)
-    if ctx.enabled:  # one run name for every rank (rank 0's clock)
-        import torch.distributed as dist
-
-        holder = [str(run_dir)]
-        dist.broadcast_object_list(holder, src=0)
-        run_dir = Path(holder[0])
     ckpt = None
     if known.resume:  # check before building anything: a mismatch names the differing fields
         ckpt = load_checkpoint(known.resume, device)
         check_config(ckpt["config"], to_dict(cfg), ignore=("runner", "preset"))
+        _check_iterations(cfg, ckpt)
+    plan = _plan_run_dir(cfg, known, argv, ctx)
+    if ctx.is_main:
+        log.info("%s", plan.note)
+    cfg = override(cfg, {"runner.out": str(plan.path.parent), "runner.run_name": plan.path.name})
     if tuple(cfg.stages) != ("ppo",):
         if ctx.enabled:
             raise ConfigError(f"the stages {cfg.stages} run in one process; use --stages ppo")
-        return _run_stages(cfg, run_dir, device, known.resume, ckpt)
-    runner = make_runner(cfg, run_dir if ctx.is_main else None, ctx, device)
+        return _run_stages(cfg, plan, device, ckpt)
+    return _run_ppo(cfg, plan, ctx, device, ckpt, known.resume)
+
+
+def _check_iterations(cfg: TrainConfig, ckpt) -> None:
+    """A PPO run resumed at or beyond ``--iterations`` would train nothing: refuse it."""
+    done = int(ckpt["iteration"])
+    if tuple(cfg.stages) == ("ppo",) and done >= cfg.runner.iterations:
+        raise ConfigError(
+            f"the checkpoint is at iteration {done}; --iterations {cfg.runner.iterations} "
+            f"leaves nothing to train (give more than {done})"
+        )
+
+
+def _plan_run_dir(cfg: TrainConfig, known: argparse.Namespace, argv: list[str], ctx):
+    """The run directory (:func:`guide.workflows.rundir.plan_run_dir`), decided by rank 0
+    and broadcast to the others (one name, rank 0's clock; a refusal on every rank)."""
+    from guide.workflows.rundir import RunDirError, plan_run_dir
+
+    plan, error = None, ""
+    if ctx.is_main:
+        explicit = any(a.split("=", 1)[0] in _RUN_DIR_FLAGS for a in argv)
+        try:
+            plan = plan_run_dir(cfg, known.resume, explicit, known.force)
+        except RunDirError as err:
+            error = str(err)
+    if ctx.enabled:
+        import torch.distributed as dist
+
+        holder = [plan, error]
+        dist.broadcast_object_list(holder, src=0)
+        plan, error = holder
+    if error:
+        raise RunDirError(error)
+    return plan
+
+
+def _run_ppo(cfg: TrainConfig, plan, ctx, device, ckpt, resume: str | None) -> int:
+    from guide.rl.runner import TrainingStopped
+    from guide.workflows.factory import make_runner
+
+    runner = make_runner(cfg, plan.path if ctx.is_main else None, ctx, device)
     if ckpt is not None:
         runner.load(ckpt, strict_config=False)
-        log.info("resumed %s at iteration %d", known.resume, runner.iteration)
+        log.info("resumed %s at iteration %d", resume, runner.iteration)
     log.info(
-        "run directory: %s (%d env(s) x %d rank(s))", run_dir, cfg.runner.num_envs, ctx.world_size
-    )
+        "run directory: %s (%d env(s) x %d rank(s))", plan.path, cfg.runner.num_envs,
+        ctx.world_size,
+    )  # fmt: skip
     try:
         runner.learn()
     except TrainingStopped as err:
         log.error("%s", err)
-        return 1
+        return FAILURE
     finally:
         runner.close()
         if ctx.enabled:
             import torch.distributed as dist
 
             dist.destroy_process_group()
+    if runner.stop_requested:
+        if ctx.is_main:
+            log.warning(
+                "interrupted at iteration %d; checkpoint %s (continue with --resume)",
+                runner.iteration, runner.last_checkpoint,
+            )  # fmt: skip
+        return INTERRUPTED
     if ctx.is_main:
         log.info("done: %s (iteration %d)", runner.last_checkpoint, runner.iteration)
-    return 0
+    return OK
 
 
-def _run_stages(cfg: TrainConfig, run_dir: Path, device, resume: str | None, ckpt) -> int:
-    """A multi-stage recipe (``guide.workflows.recipe``). ``--resume`` with a stage checkpoint
-    of a run continues that run; with any other checkpoint (a shipped model) the first stage
-    starts from its weights."""
-    from guide.workflows.recipe import run_recipe, stage_checkpoint_names
+def _run_stages(cfg: TrainConfig, plan, device, ckpt) -> int:
+    """A multi-stage recipe (``guide.workflows.recipe``). A run that continues in its own
+    directory resumes from its stage checkpoints; any other ``--resume`` checkpoint (an older
+    one, a shipped model) gives the first stage its weights."""
+    from guide.workflows.recipe import run_recipe
 
-    in_run = resume is not None and Path(resume).name in stage_checkpoint_names(cfg)
     result = run_recipe(
         cfg,
-        run_dir,
+        plan.path,
         device,
-        resume=in_run,
-        init_weights=ckpt["model"] if ckpt is not None and not in_run else None,
+        resume=plan.continues,
+        init_weights=ckpt["model"] if ckpt is not None and not plan.continues else None,
     )
-    log.info("run directory: %s; last checkpoint %s", run_dir, result.checkpoint)
-    return 1 if result.stopped else 0
+    log.info("run directory: %s; last checkpoint %s", plan.path, result.checkpoint)
+    if result.stopped:
+        log.warning("interrupted; continue with --resume %s", result.checkpoint)
+        return INTERRUPTED
+    return OK
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # torchrun -m guide.cli.train: the errors as guide train's
+    from guide.cli.errors import run_guarded
+
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    raise SystemExit(main())
+    debug = "--debug" in sys.argv[1:]
+    raise SystemExit(run_guarded("train", main, [a for a in sys.argv[1:] if a != "--debug"], debug))

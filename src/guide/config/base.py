@@ -1,13 +1,17 @@
-"""Helpers shared by every config: named presets, overrides, (de)serialisation.
+"""Helpers shared by every config: named presets, overrides, (de)serialisation, the error
+types of bad input (:class:`ConfigError`, :class:`DeviceError`) and the one check of a device
+name (:func:`check_device_name`, :func:`require_device`).
 
 Configs are frozen dataclasses. A preset is a named instance; variants are made with
-``dataclasses.replace``. Nothing here imports any other part of guide.
+``dataclasses.replace``. Nothing here imports any other part of guide (torch only inside
+:func:`require_device`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import re
 import typing
 from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
@@ -18,6 +22,54 @@ _log = logging.getLogger(__name__)
 
 class ConfigError(ValueError):
     """A config name, field or value a user gave is not valid; the message lists valid ones."""
+
+
+class DeviceError(ConfigError):
+    """A device name that is not one, or a device this machine does not have."""
+
+
+VALID_DEVICES = "cpu, cuda, cuda:N, mps"
+"""The device names :func:`check_device_name` accepts (as the error message lists them)."""
+
+_DEVICE_NAME = re.compile(r"(cpu|mps|cuda(:\d+)?)")
+
+
+def check_device_name(device: Any, option: str = "--device") -> str:
+    """``str(device)`` when it names a device (``cpu``, ``cuda``, ``cuda:N``, ``mps``), else
+    DeviceError ``--device: invalid device 'banana' (valid: cpu, cuda, cuda:N, mps)``. Torch-free: it
+    checks the name, not the machine (see :func:`require_device`)."""
+    name = str(device)
+    if not _DEVICE_NAME.fullmatch(name):
+        raise DeviceError(f"{option}: invalid device {name!r} (valid: {VALID_DEVICES})")
+    return name
+
+
+def require_device(device: Any, option: str = "--device") -> str:
+    """:func:`check_device_name`, then that this machine has the device: CUDA requested
+    without CUDA raises DeviceError ``CUDA requested (--device cuda) but
+    torch.cuda.is_available() is False`` (likewise ``cuda:N`` beyond the device count and
+    ``mps``). ``option`` names the flag the device came from. Returns the name."""
+    name = check_device_name(device, option)
+    if name == "cpu":
+        return name
+    import torch
+
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise DeviceError(
+                f"CUDA requested ({option} {name}) but torch.cuda.is_available() is False"
+            )
+        count = torch.cuda.device_count()
+        index = int(name.partition(":")[2] or 0)
+        if index >= count:
+            raise DeviceError(
+                f"{option} {name}: this machine has {count} CUDA device(s), cuda:0..cuda:{count - 1}"
+            )
+    elif not torch.backends.mps.is_available():
+        raise DeviceError(
+            f"MPS requested ({option} {name}) but torch.backends.mps.is_available() is False"
+        )
+    return name
 
 
 def select(registry: Mapping[str, T], name: str, what: str = "preset") -> T:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from guide.config.base import select
+from guide.config.base import ConfigError, select
 
 #: Training layouts use seeds below this; evaluation layouts use seeds at or above it.
 EVAL_SEED_BASE = 1_000_000_000
@@ -73,6 +73,25 @@ class EvalConfig:
     """Also run every episode in deployment mode (halt on own estimate) to measure FD."""
     depth_noise: bool = True
     """Keep the simulated depth noise on during evaluation (as in training)."""
+
+    def __post_init__(self) -> None:
+        if self.layouts < 1 or self.episodes < self.layouts or self.num_envs < 1:
+            raise ConfigError(
+                "eval needs layouts (--layouts) >= 1, episodes (--episodes) >= layouts and "
+                f"num_envs (--num-envs) >= 1; got layouts {self.layouts}, episodes "
+                f"{self.episodes}, num_envs {self.num_envs}"
+            )
+        if self.timeout_s <= 0 or self.success_radius <= 0 or self.halt_radius < 0:
+            raise ConfigError(
+                "eval needs timeout_s > 0, success_radius > 0 and halt_radius >= 0; got "
+                f"{self.timeout_s}, {self.success_radius}, {self.halt_radius}"
+            )
+        if not 0 < self.success_heading <= math.pi or self.success_hold_s < 0:
+            raise ConfigError(
+                "eval needs 0 < success_heading (--success-heading) <= pi [rad] and "
+                f"success_hold_s (--success-hold-s) >= 0 [s]; got {self.success_heading}, "
+                f"{self.success_hold_s}"
+            )
 
 
 def get_setting(name: str) -> EvalSetting:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from guide.config.base import ConfigError, select
+from guide.config.base import ConfigError, check_device_name, select
 from guide.config.env import ENV_PRESETS, EnvConfig
 from guide.config.networks import NETWORK_PRESETS, VARIANTS, NetworkConfig
 
@@ -108,9 +108,10 @@ class RunnerConfig:
     num_envs: int = 64
     """Parallel envs per process (rank) ``N``; the global batch is ``N * world_size``."""
     iterations: int = 100
-    """Training iterations (rollout + update) to reach; a resumed run continues up to it."""
+    """Training iterations (rollout + update) to reach, >= 1; a resumed run continues up to it."""
     device: str = "cpu"
-    """Torch device (``cpu``, ``cuda``, ``cuda:1``); under torchrun each rank uses its local GPU."""
+    """Torch device (``cpu``, ``cuda``, ``cuda:N``, ``mps``); under torchrun each rank uses its
+    local GPU."""
     out: str = "runs"
     """Parent folder of run directories."""
     run_name: str = ""
@@ -131,11 +132,12 @@ class RunnerConfig:
     """``torch.set_num_threads`` for this process; 0 = leave torch's default."""
 
     def __post_init__(self) -> None:
-        if self.num_envs < 1 or self.iterations < 0:
+        if self.num_envs < 1 or self.iterations < 1:
             raise ConfigError(
-                f"runner.num_envs must be >= 1 and runner.iterations >= 0; got {self.num_envs}, "
-                f"{self.iterations}"
+                f"runner.num_envs (--num-envs) and runner.iterations (--iterations) must be "
+                f">= 1; got {self.num_envs}, {self.iterations}"
             )
+        check_device_name(self.device, "runner.device (--device)")
         if self.save_interval < 1 or self.log_interval < 1 or self.keep_interval < 0:
             raise ConfigError(
                 "runner.save_interval and runner.log_interval must be >= 1, runner.keep_interval "

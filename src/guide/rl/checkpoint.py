@@ -22,7 +22,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from guide.config.base import to_dict
+from guide.config.base import require_device, to_dict
 from guide.config.rl import TrainConfig
 
 __all__ = [
@@ -31,6 +31,7 @@ __all__ = [
     "atomic_save",
     "capture_rng",
     "check_config",
+    "check_finite",
     "check_model",
     "config_diff",
     "load_checkpoint",
@@ -97,9 +98,13 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
 
     Raises:
         CheckpointError: missing file, unreadable / truncated / not a torch file, another
-            ``format_version``, or missing keys -- the message says which.
+            ``format_version``, missing keys, or NaN / inf in a model tensor -- the message
+            says which.
+        guide.config.base.DeviceError: ``device`` is not a device name or not on this machine
+            (checked first, so a good checkpoint is never called corrupt for it).
     """
     path = Path(path)
+    require_device(device)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
     try:
@@ -119,7 +124,27 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
     missing = [k for k in REQUIRED_KEYS if k not in ckpt]
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks {missing}")
+    check_finite(ckpt["model"], f"checkpoint {str(path)!r}")
     return ckpt
+
+
+def check_finite(state_dict: Mapping[str, Any], what: str = "checkpoint") -> None:
+    """Raise CheckpointError naming the floating-point tensors of ``state_dict`` that hold NaN
+    or inf (weights saved after training diverged would otherwise fail much later, as
+    non-finite actions). One host read for the whole dict."""
+    names = [
+        k for k, v in state_dict.items() if isinstance(v, torch.Tensor) and v.is_floating_point()
+    ]
+    if not names:
+        return
+    finite = torch.stack([torch.isfinite(state_dict[k]).all() for k in names]).tolist()
+    bad = [k for k, ok in zip(names, finite) if not ok]
+    if bad:
+        more = f" and {len(bad) - 8} more" if len(bad) > 8 else ""
+        raise CheckpointError(
+            f"{what} holds NaN / inf in model tensor(s) {', '.join(bad[:8])}{more}: the weights "
+            "were saved after training diverged; use an earlier checkpoint"
+        )
 
 
 def config_diff(a: Any, b: Any, prefix: str = "", defaults: Any = None) -> list[str]:

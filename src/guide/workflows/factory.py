@@ -60,12 +60,20 @@ def build_model(
 
 
 def default_run_dir(cfg: TrainConfig) -> Path:
-    """``<runner.out>/<runner.run_name>`` or ``<out>/<preset>-<variant>-s<seed>-<UTC time>``."""
-    name = cfg.runner.run_name or (
+    """``<runner.out>/<runner.run_name>`` or, without a name, a fresh
+    ``<out>/<preset>-<variant>-s<seed>-<UTC time>`` (``-2``, ``-3``, ... appended while one of
+    that name exists). Whether a named one may be written: :mod:`guide.workflows.rundir`."""
+    out = Path(cfg.runner.out)
+    if cfg.runner.run_name:
+        return out / cfg.runner.run_name
+    stem = (
         f"{cfg.preset}-{cfg.variant}-s{cfg.seed}-"
         f"{datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%d-%H%M%S')}"
     )
-    return Path(cfg.runner.out) / name
+    path, n = out / stem, 2
+    while path.exists():
+        path, n = out / f"{stem}-{n}", n + 1
+    return path
 
 
 def make_runner(
