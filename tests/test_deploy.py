@@ -24,6 +24,7 @@ from guide.deploy.export import export_onnx
 from guide.deploy.runner import GuidePolicyRunner
 from guide.networks import GuideActorCritic
 from guide.robot.command import filter_command
+from guide.robot.lite3 import DEFAULT_JOINT_POS
 
 
 def train_cfg(variant: str = "full") -> TrainConfig:
@@ -53,9 +54,15 @@ def exported(tmp_path_factory):
 
 
 def frames_for(rng: np.random.Generator, k: int, t0: float = 0.0) -> np.ndarray:
-    """``(k, 46)`` plausible proprio frames (t_ep increasing by 5 ms)."""
+    """``(k, 46)`` plausible proprio frames (t_ep increasing by 5 ms, joints near the standing
+    pose, unit gravity, small commands / rates), within the runner's plausibility limits."""
     f = rng.normal(0.0, 0.5, size=(k, PROPRIO_DIM)).astype(np.float32)
     f[:, 0] = t0 + 0.005 * np.arange(1, k + 1)
+    f[:, PROPRIO_SLICES["a_prev"]] *= 0.4
+    for name in ("q", "q_target_prev"):
+        f[:, PROPRIO_SLICES[name]] = DEFAULT_JOINT_POS + rng.normal(0.0, 0.1, size=(k, 12))
+    g = rng.normal(0.0, 0.1, size=(k, 3)) + [0.0, 0.0, -1.0]
+    f[:, PROPRIO_SLICES["gravity_b"]] = g / np.linalg.norm(g, axis=1, keepdims=True)
     return f
 
 
@@ -221,7 +228,9 @@ def test_runner_does_not_import_torch(exported):
         "import sys, numpy as np\n"
         "from guide.deploy.runner import GuidePolicyRunner\n"
         f"r = GuidePolicyRunner({str(path)!r})\n"
-        "r.reset([2.0, 1.0, 0.0]); r.push_proprio(np.zeros((1, 46), np.float32))\n"
+        "r.reset([2.0, 1.0, 0.0])\n"
+        "q = [0.0, -0.7, 1.4] * 4\n"
+        "r.push_proprio(r.compose_frame(np.zeros(3), [0, 0, -1.0], q, np.zeros(12), q))\n"
         "out = r.step(np.full((r.camera.height, r.camera.width), 2.0, np.float32))\n"
         "assert out.ok, out\n"
         "bad = sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.'))\n"
@@ -465,6 +474,9 @@ def test_runner_faults_give_zero_twist_and_do_not_advance(exported):
     nan_depth = depths[1].copy()
     nan_depth[3, 4] = np.nan
     assert a.step(nan_depth).fault == "nonfinite_depth"
+    # a retry without new proprio would run on frames the faulty step already had: stale
+    assert a.step(depths[1]).fault == "stale_proprio"
+    a.push_proprio(frames_for(rng, 20, 0.2))
     holes = depths[1].copy()
     holes[:40] = 0.0
     out = a.step(holes)
@@ -474,17 +486,23 @@ def test_runner_faults_give_zero_twist_and_do_not_advance(exported):
     bad[0, 12] = np.inf
     a.push_proprio(bad)
     assert a.step(depths[1]).fault == "nonfinite_proprio"
-    # the faults did not advance a: it continues exactly like b, which never saw them
+    # the faults did not advance a: given the same fresh frames it continues exactly like b,
+    # which never saw them (the frames before the faults are still in both 200 Hz rings)
+    fresh = frames_for(rng, 20, 0.5)
+    for r in (a, b):
+        r.push_proprio(fresh)
     oa, ob = a.step(depths[1]), b.step(depths[1])
     assert oa.ok and ob.ok
     assert np.array_equal(oa.raw, ob.raw) and np.array_equal(oa.goal, ob.goal)
     # ... except that after a fault the filter restarts from zero (a commanded standstill)
     assert not np.array_equal(oa.cmd, ob.cmd)
     assert np.all(np.abs(oa.cmd) <= a.da_max + 1e-6)
-    # too few new 200 Hz frames before a step
+    # too few new 200 Hz frames before a step; the next step needs its own full quota
     a.push_proprio(frames[2][:10])
     assert a.step(depths[2]).fault == "missing_proprio"
     a.push_proprio(frames[2][10:])
+    assert a.step(depths[2]).fault == "missing_proprio"
+    a.push_proprio(frames[3])
     assert a.step(depths[2]).ok
 
 
@@ -561,9 +579,9 @@ def test_compose_frame_fills_time_and_executed_command(exported):
     parts = {
         "ang_vel_b": rng.normal(size=3),
         "gravity_b": [0.0, 0.0, -1.0],
-        "q": rng.normal(size=12),
+        "q": DEFAULT_JOINT_POS + rng.normal(0.0, 0.1, size=12),
         "dq": rng.normal(size=12),
-        "q_target_prev": rng.normal(size=12),
+        "q_target_prev": DEFAULT_JOINT_POS + rng.normal(0.0, 0.1, size=12),
     }
     with pytest.raises(RuntimeError, match="before reset"):
         runner.compose_frame(**parts)
@@ -575,6 +593,7 @@ def test_compose_frame_fills_time_and_executed_command(exported):
     assert np.allclose(f0[PROPRIO_SLICES["gravity_b"]], [0, 0, -1])
     runner.push_proprio(f0)
     out = runner.step(depth_for(rng, runner.camera))
+    assert out.ok
     for k in range(1, 21):
         f = runner.compose_frame(**parts)
         assert f[0] == pytest.approx(0.005 * k)
@@ -603,5 +622,7 @@ def test_nonfinite_graph_output_is_a_fault(exported):
     out = runner.step(depth_for(rng, runner.camera))
     assert out.fault == "nonfinite_output" and np.array_equal(out.cmd, np.zeros(3))
     runner._sess = real  # the state did not take the bad step: the next one is the first
+    assert runner.step(depth_for(rng, runner.camera)).fault == "stale_proprio"
+    runner.push_proprio(frames_for(rng, 1))
     good = runner.step(depth_for(rng, runner.camera))
     assert good.ok and runner.observation()["prop_low"].shape == (1, 10, 46)

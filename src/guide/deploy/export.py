@@ -21,9 +21,12 @@ networks' ``ActorExport`` gives them:
 The metadata's ``state`` list pairs every state input with its output and its initial value
 (``initial_state(1)``), ``anchors.names`` lists the anchor outputs present.
 
-After writing, the file is re-loaded in onnxruntime and compared with torch over a short random
-sequence with a state reset (``ExportConfig.parity_*``); a difference above the tolerance is an
-error. The metadata (see :mod:`guide.deploy.metadata`) is built from the ``TrainConfig`` the
+Bad input is refused before anything is written: a model with a NaN / inf parameter or buffer
+(named in the error), and an output path that is a directory or an existing file that is not
+an ONNX model (a checkpoint given as ``path`` is never overwritten; an existing ``.onnx``
+export is). After writing, the file is re-loaded in onnxruntime and compared with torch over a
+short random sequence with a state reset (``ExportConfig.parity_*``); a difference above the
+tolerance, or a NaN / inf output on either side, is an error. The metadata (see :mod:`guide.deploy.metadata`) is built from the ``TrainConfig`` the
 policy was trained with. The ``gt-train`` oracle (ground truth as actor input) is refused.
 """
 
@@ -35,6 +38,7 @@ import datetime
 import logging
 import os
 import warnings
+import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -278,6 +282,53 @@ def build_metadata(
     return md.validate_metadata(meta)
 
 
+def check_finite_model(model: torch.nn.Module) -> None:
+    """ValueError naming the first parameter or buffer of ``model`` that holds NaN / inf."""
+    for kind, items in (("parameter", model.named_parameters()), ("buffer", model.named_buffers())):
+        for name, t in items:
+            if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                n_bad = int((~torch.isfinite(t)).sum())
+                raise ValueError(
+                    f"model {kind} {name!r} has {n_bad} NaN / inf value(s) of {t.numel()} "
+                    "(diverged training or a corrupt checkpoint); refusing to export it"
+                )
+
+
+ONNX_SUFFIX = ".onnx"
+"""File suffix of an exported policy; only such files are ever overwritten."""
+
+
+def is_onnx_file(path: str | os.PathLike[str]) -> bool:
+    """True when ``path`` is an empty file or looks like a serialized ONNX model: an
+    ``.onnx`` name, not a zip archive (a torch checkpoint) and starting with the tag of
+    ``ModelProto.ir_version`` (field 1, varint: byte 0x08), which protobuf writes first."""
+    p = Path(path)
+    if not p.is_file() or p.suffix.lower() != ONNX_SUFFIX or zipfile.is_zipfile(p):
+        return False
+    with p.open("rb") as fh:
+        head = fh.read(1)
+    return head in (b"", b"\x08")
+
+
+def check_out_path(path: str | os.PathLike[str]) -> Path:
+    """``path`` as a Path when an export may write it: not a directory, and either absent or an
+    ONNX file (:func:`is_onnx_file`).
+
+    Raises:
+        IsADirectoryError: ``path`` is a directory.
+        FileExistsError: ``path`` exists and is not an ONNX file (e.g. a checkpoint).
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise IsADirectoryError(f"ONNX output {p} is a directory; give a file name in it")
+    if p.exists() and not is_onnx_file(p):
+        raise FileExistsError(
+            f"refusing to overwrite {p}: it exists and is not an ONNX file (a checkpoint?); "
+            f"choose a new {ONNX_SUFFIX} path"
+        )
+    return p
+
+
 def _random_obs(
     gen: torch.Generator, obs_shapes: Mapping[str, tuple[int, ...]], batch: int
 ) -> list[torch.Tensor]:
@@ -288,6 +339,15 @@ def _random_obs(
     depth = torch.rand((batch, *obs_shapes["depth"]), generator=gen) - 0.5
     goal0 = torch.randn((batch, *obs_shapes["goal0"]), generator=gen) * 3.0
     return [prop_low, prop_high, depth, goal0]
+
+
+def _scaled_diff(ref: np.ndarray, got: np.ndarray) -> float:
+    """max ``|got - ref| / max(1, |ref|)``, ``inf`` when either holds NaN / inf."""
+    if not (np.all(np.isfinite(ref)) and np.all(np.isfinite(got))):
+        return float("inf")
+    if ref.size == 0:
+        return 0.0
+    return float(np.max(np.abs(ref - got) / np.maximum(1.0, np.abs(ref))))
 
 
 def parity_check(
@@ -305,7 +365,8 @@ def parity_check(
     reset to the initial state at ``reset_steps`` (default: once, at ``steps // 2``). Returns the
     largest difference over all outputs (action, anchors and states) and steps: absolute for
     values up to 1 (actions, anchors), relative above (a trained depth-feature state reaches
-    ~200 on random frames, where one float32 ulp is already 1.5e-5).
+    ~200 on random frames, where one float32 ulp is already 1.5e-5). A NaN / inf output on
+    either side makes it ``inf``: a graph that computes garbage never passes.
     """
     import onnxruntime as ort
 
@@ -330,9 +391,7 @@ def parity_check(
             feed.update({e["input"]: s for e, s in zip(spec.state, st_o)})
             got = sess.run(list(spec.outputs), feed)
             for r, g in zip(ref, got):
-                if r.size:
-                    err = np.abs(r - g) / np.maximum(1.0, np.abs(r))
-                    worst = max(worst, float(np.max(err)))
+                worst = max(worst, _scaled_diff(r, g))
             st_t = [torch.as_tensor(x) for x in ref[n:]]
             st_o = list(got[n:])
     return worst
@@ -352,7 +411,8 @@ def export_onnx(
             ``variant``); its parameters may live on any device (a CPU copy is exported) and its
             train / eval mode is left as it was.
         cfg: the ``TrainConfig`` the policy was trained with (``env``, ``network``, ``variant``).
-        path: output ``.onnx`` file (parent directories are created).
+        path: output ``.onnx`` file (parent directories are created); an existing file is
+            overwritten only when it is an ONNX file (:func:`check_out_path`).
         export_cfg: opset and parity-check settings.
         git: ``(hash, dirty)`` to record; default: the checkout holding this package.
 
@@ -362,7 +422,10 @@ def export_onnx(
     Raises:
         ConfigError: the ``gt-train`` oracle, opset < 17, or an env config without a camera /
             command filter.
-        ValueError: the exported graph disagrees with torch by more than the tolerance.
+        ValueError: a parameter / buffer of ``model`` is NaN / inf (named), or the exported
+            graph disagrees with torch by more than the tolerance or outputs NaN / inf.
+        IsADirectoryError, FileExistsError: ``path`` is a directory, or an existing file that
+            is not an ONNX model (e.g. the checkpoint).
     """
     ecfg = export_cfg or ExportConfig()
     if ecfg.opset < 17:
@@ -372,7 +435,8 @@ def export_onnx(
         raise ConfigError(
             f"model variant {model.variant!r} differs from the config's variant {variant!r}"
         )
-    path = Path(path)
+    path = check_out_path(path)
+    check_finite_model(model)
     path.parent.mkdir(parents=True, exist_ok=True)
     on_cpu = all(p.device.type == "cpu" for p in model.parameters())
     src = model if on_cpu else copy.deepcopy(model).to("cpu")
@@ -411,9 +475,14 @@ def export_onnx(
     finally:
         src.train(was_training)
     if not worst <= ecfg.parity_tolerance:
+        what = (
+            "gives NaN / inf outputs (onnxruntime or torch)"
+            if not np.isfinite(worst)
+            else f"differs from torch by {worst:.3g} > tolerance {ecfg.parity_tolerance:.3g}"
+        )
         raise ValueError(
-            f"exported graph differs from torch by {worst:.3g} > tolerance "
-            f"{ecfg.parity_tolerance:.3g} (file kept at {path} for inspection)"
+            f"exported graph {what} in the parity self-check (file kept at {path} for "
+            "inspection, without metadata)"
         )
     meta = build_metadata(
         spec,

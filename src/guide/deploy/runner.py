@@ -9,7 +9,8 @@ Call pattern (one episode)::
     runner.reset(goal0)                 # goal0 = [x, y, yaw] of the target in the spawn body frame
     runner.push_proprio(frame)          # >= 1 frame (46,) before the first step
     while True:
-        out = runner.step(depth_m)      # 10 Hz, depth_m (H, W) z-depth in metres
+        out = runner.step(depth_m)      # 10 Hz, depth_m (H, W) z-depth in metres (or uint16
+                                        # Z16 units with PolicyRunnerConfig.depth_scale)
         send(out.cmd)                   # filtered twist [vx, vy, wz] (m/s, m/s, rad/s)
         for _ in range(20):             # 200 Hz until the next step
             runner.push_proprio(frame)  # (46,) or a batch (K, 46), oldest first
@@ -32,8 +33,8 @@ compose_frame` does that from the raw measurements.
 - Depth buffer (8 frames): each ``step`` preprocesses its frame and appends it; the first frame
   after ``reset`` fills all 8 slots (as in simulation).
 - Depth preprocessing: ``guide.sensors.preprocess_depth(frame, camera, noise=None)``, the
-  function the env uses: pixels <= 0 (the RealSense "no data" value) read ``far`` like the
-  simulated dropout, then clip to ``[near, far]``, normalize to [-0.5, 0.5], centre crop,
+  function the env uses: pixels == 0 (the RealSense "no data" value) read ``far`` like the
+  simulated dropout (negative pixels are a fault, below), then clip to ``[near, far]``, normalize to [-0.5, 0.5], centre crop,
   average pool to 30x43. The frame may be the camera model's full frame ``(k*height,
   k*width)`` or its crop ``(k*crop_height, k*crop_width)`` for an integer ``k >= 1`` (e.g. a
   240x424 D435i stream for the 60x106 model, k = 4); anything else is a ValueError.
@@ -51,20 +52,46 @@ compose_frame` does that from the raw measurements.
 
 Bad input
 ---------
+The runner never commands a twist computed from input it cannot trust; every check below is
+cheap (numpy over one frame) and runs at every call.
+
+- Loading: a missing file is FileNotFoundError; a file onnxruntime cannot parse (truncated,
+  corrupt, not ONNX) is a ValueError naming the file; a graph with a NaN / inf initializer or
+  constant is a ValueError naming the tensor; a ``command_filter`` (override or metadata) whose
+  ``alpha`` is outside [0, 1) or whose ``a_max`` / ``da_max`` is not finite and > 0, exceeds
+  the Lite3 command limits (``a_max <= guide.robot.lite3.COMMAND_LIMITS``, ``da_max <= 2 x``
+  them) is a ValueError.
 - Programming errors raise at once: wrong shapes or dtypes (``ValueError`` naming the expected
-  shape), ``step`` / ``push_proprio`` before ``reset`` (``RuntimeError``), a bad ``goal0``
-  (``ValueError``, also when not finite).
+  shape), an integer depth frame without a ``depth_scale`` (raw RealSense Z16 millimetres
+  would read as metres; give ``PolicyRunnerConfig.depth_scale`` or ``step(...,
+  depth_scale=)``, and the frame is converted with ``guide.deploy.realsense.z16_to_metres``),
+  ``step`` / ``push_proprio`` before ``reset`` (``RuntimeError``), a bad ``goal0``
+  (``ValueError``: not finite, ``|xy| > PolicyRunnerConfig.max_goal_distance`` (100 m) or
+  ``|yaw| > 2 pi``).
 - Data faults never produce a command: the step returns ``cmd = raw = 0`` with
   ``fault`` set to one of :data:`FAULTS`, and neither the histories, the depth buffer nor the
   recurrent state advance (the next good step continues from the last good one; ``prev_cmd``
-  becomes zero, so the filter ramps up again from standstill):
+  becomes zero, so the filter ramps up again from standstill). :attr:`GuidePolicyRunner.
+  fault_counts` counts the fault steps per name since construction:
 
-  - ``"missing_proprio"``: no frame since ``reset``, or fewer than
-    ``PolicyRunnerConfig.min_new_proprio_frames`` (15 of 20) new frames since the last good step;
   - ``"nonfinite_proprio"``: a pushed frame had NaN / inf; it was dropped (not stored), and the
     next step reports the fault once;
+  - ``"implausible_proprio"``: a pushed frame was physically impossible (dropped, reported once
+    the same way): a joint angle ``q`` or target ``q_target_prev`` more than
+    ``joint_limit_margin`` outside the Lite3 joint range, ``|dq| > max_joint_speed``,
+    ``|ang_vel_b| > max_ang_vel``, ``| |gravity_b| - 1 | > gravity_norm_tolerance``,
+    ``|a_prev|`` above ``max_command_factor`` x the command limits, or ``t_ep < 0``
+    (limits in :class:`~guide.config.deploy.PolicyRunnerConfig`);
+  - ``"missing_proprio"``: no frame since ``reset``, or fewer than
+    ``PolicyRunnerConfig.min_new_proprio_frames`` (15 of 20) new frames since the previous
+    step, good or faulty (the first step after ``reset`` needs one);
+  - ``"stale_proprio"``: no new frame at all since the previous step (the feed stopped, or a
+    step is retried after a fault without new data): a step never runs on proprioception that
+    an earlier step already had;
   - ``"nonfinite_depth"``: the depth frame has NaN / inf pixels;
-  - ``"invalid_depth"``: more than ``max_invalid_depth_fraction`` of its pixels are <= 0;
+  - ``"implausible_depth"``: a pixel is negative or above ``max_depth_m`` (100 m: wrong units,
+    e.g. millimetres as float, or a corrupt frame);
+  - ``"invalid_depth"``: more than ``max_invalid_depth_fraction`` of its pixels are 0 (no data);
   - ``"nonfinite_output"``: the graph returned NaN / inf.
 
   Estimates (``vel``, ``goal``, ``spawn``) in a fault output repeat the last good ones (NaN
@@ -76,7 +103,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -86,6 +113,8 @@ from guide.config.base import from_dict
 from guide.config.deploy import PolicyRunnerConfig
 from guide.contracts import ACTOR_KEYS, PROPRIO_SLICES
 from guide.deploy import metadata as md
+from guide.deploy.realsense import z16_to_metres
+from guide.robot import lite3
 
 # the env's own functions: their packages import lazily, so neither pulls in torch
 from guide.robot.command import filter_command
@@ -94,13 +123,26 @@ from guide.sensors.preprocess import preprocess_depth, raw_scale
 log = logging.getLogger(__name__)
 
 FAULTS = (
-    "missing_proprio",
     "nonfinite_proprio",
+    "implausible_proprio",
+    "missing_proprio",
+    "stale_proprio",
     "nonfinite_depth",
+    "implausible_depth",
     "invalid_depth",
     "nonfinite_output",
 )
-"""Fault names a :class:`RunnerOutput` can carry (each means: zero twist was commanded)."""
+"""Fault names a :class:`RunnerOutput` can carry (each means: zero twist was commanded), in
+the order :meth:`GuidePolicyRunner.step` checks them."""
+
+DROPPED_FRAME_FAULTS = ("nonfinite_proprio", "implausible_proprio")
+"""Faults of pushed frames: the frames are dropped and the next step reports the fault once."""
+
+_ORT_LOAD_ERRORS = tuple(
+    getattr(ort.capi.onnxruntime_pybind11_state, name)
+    for name in ("Fail", "InvalidArgument", "InvalidGraph", "InvalidProtobuf", "NotImplemented")
+) + (RuntimeError,)
+"""What ``ort.InferenceSession`` raises on a file it cannot load."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,16 +180,142 @@ def _camera_from_meta(meta: Mapping[str, Any]) -> Any:
     return from_dict(CameraConfig, meta["camera"])
 
 
+def _graph_tensors(graph: Any) -> Iterator[tuple[str, Any]]:
+    """(description, TensorProto) of every initializer and constant of an ONNX graph and its
+    subgraphs."""
+    for t in graph.initializer:
+        yield f"initializer {t.name!r}", t
+    for node in graph.node:
+        where = f"{node.op_type} node {node.name or node.output[0]!r}"
+        for a in node.attribute:
+            if a.HasField("t"):
+                yield where, a.t
+            for t in a.tensors:
+                yield where, t
+            if a.HasField("g"):
+                yield from _graph_tensors(a.g)
+            for g in a.graphs:
+                yield from _graph_tensors(g)
+
+
+def load_checked_model(path: str) -> bytes:
+    """The bytes of the ONNX file at ``path`` after checking that it parses and that every
+    weight (initializer or constant) is finite.
+
+    Raises:
+        ValueError: the file is not a valid ONNX model (truncated, corrupt, another format) or
+            a weight holds NaN / inf (names the first such tensor).
+    """
+    import onnx
+    from google.protobuf.message import DecodeError
+    from onnx import numpy_helper
+
+    with open(path, "rb") as fh:
+        blob = fh.read()
+    try:
+        model = onnx.load_model_from_string(blob)
+    except DecodeError as err:
+        raise ValueError(
+            f"{path!r} is not a valid ONNX policy (truncated or corrupt: {err}); re-export it "
+            "with `guide export`"
+        ) from err
+    for where, tensor in _graph_tensors(model.graph):
+        arr = numpy_helper.to_array(tensor)
+        if np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
+            n_bad = int(arr.size - np.count_nonzero(np.isfinite(arr)))
+            raise ValueError(
+                f"{path!r}: {where} has {n_bad} NaN / inf value(s) of {arr.size}; the policy "
+                "weights are corrupt (a diverged or damaged checkpoint), refusing to run it"
+            )
+    return blob
+
+
+def open_session(
+    path: str, num_threads: int = 1, providers: Sequence[str] | None = None
+) -> ort.InferenceSession:
+    """A sequential onnxruntime session of the checked model at ``path``
+    (:func:`load_checked_model`); ValueError naming the file when onnxruntime cannot load it."""
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = num_threads
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    blob = load_checked_model(path)
+    try:
+        return ort.InferenceSession(
+            blob, opts, providers=list(providers or ["CPUExecutionProvider"])
+        )
+    except _ORT_LOAD_ERRORS as err:
+        text = str(err).strip()
+        first = text.splitlines()[0] if text else type(err).__name__
+        raise ValueError(
+            f"{path!r} is not a valid ONNX policy (onnxruntime cannot load it: {first}); "
+            "re-export it with `guide export`"
+        ) from err
+
+
+def _limit_vector(cf: Mapping[str, Any], key: str) -> np.ndarray:
+    try:
+        return np.broadcast_to(np.asarray(cf[key], np.float64), (3,)).astype(np.float32)
+    except (TypeError, ValueError) as err:
+        raise ValueError(
+            f"command filter {key} must be one number or 3 [vx, vy, wz], got {cf[key]!r}"
+        ) from err
+
+
+def command_filter_limits(
+    meta_cf: Mapping[str, Any], override: Mapping[str, Any] | None
+) -> tuple[np.float32, np.ndarray, np.ndarray]:
+    """``(alpha, da_max (3,), a_max (3,))`` of the metadata's filter with ``override`` applied,
+    checked against the robot.
+
+    Raises:
+        ValueError: an unknown override key; ``alpha`` not in [0, 1); ``a_max`` / ``da_max``
+            not finite and > 0; ``a_max`` above ``guide.robot.lite3.COMMAND_LIMITS`` or
+            ``da_max`` above twice them (m/s, m/s, rad/s).
+    """
+    cf = dict(meta_cf)
+    if override is not None:
+        unknown = set(override) - {"alpha", "da_max", "a_max"}
+        if unknown:
+            raise ValueError(
+                f"command_filter override has unknown keys {sorted(unknown)}; "
+                "valid: alpha, da_max, a_max"
+            )
+        cf.update(override)
+    alpha = np.float32(cf["alpha"])
+    if not (0.0 <= float(alpha) < 1.0):
+        raise ValueError(f"command filter alpha must be in [0, 1), got {float(alpha)}")
+    lim = np.asarray(lite3.COMMAND_LIMITS, np.float32)
+    out = {}
+    for key, top in (("da_max", 2.0 * lim), ("a_max", lim)):
+        v = _limit_vector(cf, key)
+        if not (np.all(np.isfinite(v)) and np.all(v > 0) and np.all(v <= top * (1 + 1e-6))):
+            raise ValueError(
+                f"command filter {key} must be finite, > 0 and <= {top.tolist()} (m/s, m/s, "
+                f"rad/s; the Lite3 command limits guide.robot.lite3.COMMAND_LIMITS"
+                f"{' x 2' if key == 'da_max' else ''}), got {v.tolist()}"
+            )
+        out[key] = v
+    return alpha, out["da_max"], out["a_max"]
+
+
 class GuidePolicyRunner:
     """Runs an exported GUIDE policy on a robot at 10 Hz (batch 1, CPU, onnxruntime).
 
     Args:
         onnx_path: file written by ``guide export`` / :func:`guide.deploy.export_onnx`.
         num_threads: onnxruntime intra-op threads (1 reproduces the paper's onboard budget).
-        config: halt rule and fault handling (:class:`guide.config.deploy.PolicyRunnerConfig`).
+        config: halt rule, fault handling and plausibility limits
+            (:class:`guide.config.deploy.PolicyRunnerConfig`).
         command_filter: optional override ``{"alpha", "da_max" (3,), "a_max" (3,)}`` of the
-            filter parameters stored in the metadata (e.g. a robot's own limits).
+            filter parameters stored in the metadata (e.g. a robot's own limits); finite,
+            positive and within the Lite3 command limits.
         providers: onnxruntime execution providers (default CPU).
+
+    Raises:
+        FileNotFoundError: no file at ``onnx_path``.
+        ValueError: the file is not a loadable ONNX policy (corrupt, non-finite weights, no
+            guide metadata, graph and metadata disagree) or a bad ``command_filter``.
 
     See the module docstring for the exact buffer, preprocessing, halt and fault semantics.
     """
@@ -166,13 +334,7 @@ class GuidePolicyRunner:
         if int(num_threads) < 1:
             raise ValueError(f"num_threads must be >= 1, got {num_threads}")
         self.config = config or PolicyRunnerConfig()
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = int(num_threads)
-        opts.inter_op_num_threads = 1
-        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        self._sess = ort.InferenceSession(
-            path, opts, providers=list(providers or ["CPUExecutionProvider"])
-        )
+        self._sess = open_session(path, int(num_threads), providers)
         self.metadata: dict[str, Any] = md.decode_metadata(
             self._sess.get_modelmeta().custom_metadata_map
         )
@@ -191,24 +353,17 @@ class GuidePolicyRunner:
         self.depth_hw = (int(meta["depth_output"][0]), int(meta["depth_output"][1]))
         self.frame_hw = (int(self.camera.height), int(self.camera.width))
 
-        cf = dict(meta["command_filter"])
-        if command_filter is not None:
-            unknown = set(command_filter) - {"alpha", "da_max", "a_max"}
-            if unknown:
-                raise ValueError(
-                    f"command_filter override has unknown keys {sorted(unknown)}; "
-                    "valid: alpha, da_max, a_max"
-                )
-            cf.update(command_filter)
-        self.alpha = np.float32(cf["alpha"])
-        self.da_max = np.broadcast_to(np.asarray(cf["da_max"], np.float32), (3,)).copy()
-        self.a_max = np.broadcast_to(np.asarray(cf["a_max"], np.float32), (3,)).copy()
-        if not (0.0 <= float(self.alpha) < 1.0):
-            raise ValueError(f"command filter alpha must be in [0, 1), got {float(self.alpha)}")
-        if not (np.all(self.da_max > 0) and np.all(self.a_max > 0)):
+        self.alpha, self.da_max, self.a_max = command_filter_limits(
+            meta["command_filter"], command_filter
+        )
+        self._slices = {k: slice(a, b) for k, (a, b) in slices.items()}
+        if tuple(meta["observation"]["joint_order"]) != lite3.JOINT_NAMES:
             raise ValueError(
-                f"command filter da_max and a_max must be > 0, got {self.da_max}, {self.a_max}"
+                f"metadata joint_order {meta['observation']['joint_order']} differs from the "
+                f"Lite3 order {list(lite3.JOINT_NAMES)} the plausibility limits are given in"
             )
+        self._frame_lo, self._frame_hi = self._frame_bounds()
+        self._fault_counts = dict.fromkeys(FAULTS, 0)
 
         self._state_meta = list(meta["state"])
         self._init_state = {
@@ -235,7 +390,29 @@ class GuidePolicyRunner:
         self._goal0: np.ndarray | None = None
         self._nan = np.full(3, np.nan, np.float32)
 
+    def _frame_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(46,) lower / upper bounds of a physically possible proprio frame (gravity's norm is
+        checked apart)."""
+        c, sl = self.config, self._slices
+        lo = np.full(self.proprio_dim, -np.inf, np.float32)
+        hi = np.full(self.proprio_dim, np.inf, np.float32)
+        lo[sl["t_ep"]] = 0.0
+        cmd = c.max_command_factor * np.asarray(lite3.COMMAND_LIMITS)
+        lo[sl["a_prev"]], hi[sl["a_prev"]] = -cmd, cmd
+        lo[sl["ang_vel_b"]], hi[sl["ang_vel_b"]] = -c.max_ang_vel, c.max_ang_vel
+        lo[sl["dq"]], hi[sl["dq"]] = -c.max_joint_speed, c.max_joint_speed
+        for k in ("q", "q_target_prev"):
+            lo[sl[k]] = lite3.JOINT_LOWER - c.joint_limit_margin
+            hi[sl[k]] = lite3.JOINT_UPPER + c.joint_limit_margin
+        return lo, hi
+
     # ----------------------------------------------------------------------------- episode
+    @property
+    def fault_counts(self) -> dict[str, int]:
+        """Fault steps per fault name (all of :data:`FAULTS`) since the runner was built (not
+        cleared by :meth:`reset`); a copy."""
+        return dict(self._fault_counts)
+
     @property
     def is_reset(self) -> bool:
         """True once :meth:`reset` has been called."""
@@ -256,23 +433,33 @@ class GuidePolicyRunner:
 
         Args:
             goal0: ``(3,)`` target ``[x, y, yaw]`` in the spawn body frame (m, m, rad), given
-                once; the robot's current pose is the spawn.
+                once; the robot's current pose is the spawn. Finite, ``|xy| <=
+                config.max_goal_distance``, ``|yaw| <= 2 pi``.
 
         Clears the histories, the depth buffer, the command filter (``prev_cmd = 0``), the halt
-        latch and the recurrent state.
+        latch and the recurrent state (not :attr:`fault_counts`). Raises ValueError on a bad
+        ``goal0`` (the runner is left as it was).
         """
-        g = np.asarray(goal0, dtype=np.float32)
+        g = np.asarray(goal0, dtype=np.float64)
         if g.shape != (3,):
             raise ValueError(f"goal0 must have shape (3,) = [x, y, yaw], got {g.shape}")
-        if not np.all(np.isfinite(g)):
-            raise ValueError(f"goal0 must be finite, got {g}")
-        self._goal0 = g.reshape(1, 3).copy()
+        dist = float(np.hypot(g[0], g[1]))
+        if not (np.all(np.isfinite(g)) and dist <= self.config.max_goal_distance):
+            raise ValueError(
+                f"goal0 must be finite with |xy| <= max_goal_distance = "
+                f"{self.config.max_goal_distance:g} m, got {g.tolist()} (|xy| = {dist:.3g} m)"
+            )
+        if abs(float(g[2])) > 2.0 * np.pi:
+            raise ValueError(
+                f"goal0 yaw must be in [-2 pi, 2 pi] rad (radians, not degrees), got {g[2]:g}"
+            )
+        self._goal0 = g.astype(np.float32).reshape(1, 3)
         self._high: np.ndarray | None = None
         self._low: np.ndarray | None = None
         self._depth: np.ndarray | None = None
-        self._new_frames = 0
+        self._fresh = 0
         self._pushed = 0
-        self._dropped = 0
+        self._dropped = dict.fromkeys(DROPPED_FRAME_FAULTS, 0)
         self._step = 0
         self._good_steps = 0
         self._halted = False
@@ -287,9 +474,9 @@ class GuidePolicyRunner:
             frames: ``(46,)`` one frame, or ``(K, 46)`` K frames oldest first (layout in
                 ``metadata["observation"]["proprio_slices"]``).
 
-        Frames with NaN / inf are dropped and reported by the next :meth:`step` as a
-        ``nonfinite_proprio`` fault. Raises ValueError on a wrong shape, RuntimeError before
-        :meth:`reset`.
+        Frames with NaN / inf, or outside the physical limits of the config, are dropped and
+        reported by the next :meth:`step` as a ``nonfinite_proprio`` / ``implausible_proprio``
+        fault. Raises ValueError on a wrong shape, RuntimeError before :meth:`reset`.
         """
         if self._goal0 is None:
             raise RuntimeError("push_proprio before reset(goal0)")
@@ -303,15 +490,9 @@ class GuidePolicyRunner:
             )
         if not np.issubdtype(f.dtype, np.number) or np.issubdtype(f.dtype, np.complexfloating):
             raise ValueError(f"proprio frames must be real numbers, got dtype {f.dtype}")
-        f = f.astype(np.float32, copy=False)
-        good = np.all(np.isfinite(f), axis=1)
-        if not np.all(good):
-            n_bad = int((~good).sum())
-            self._dropped += n_bad
-            log.warning("dropped %d non-finite proprio frame(s)", n_bad)
-            f = f[good]
-            if f.shape[0] == 0:
-                return
+        f = self._drop_bad_frames(f.astype(np.float32, copy=False))
+        if f.shape[0] == 0:
+            return
         n = self.n_high
         if self._high is None:
             self._high = np.repeat(f[:1], n, axis=0)
@@ -319,8 +500,45 @@ class GuidePolicyRunner:
             self._high = f[-n:].copy()
         else:
             self._high = np.concatenate([self._high[f.shape[0] :], f], axis=0)
-        self._new_frames += int(f.shape[0])
+        self._fresh += int(f.shape[0])
         self._pushed += int(f.shape[0])
+
+    def _drop_bad_frames(self, f: np.ndarray) -> np.ndarray:
+        """The frames of ``f`` (K, 46) that are finite and physically possible; counts (and
+        logs) the others for the next step's fault."""
+        finite = np.all(np.isfinite(f), axis=1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            inside = (f >= self._frame_lo) & (f <= self._frame_hi)
+            g_norm = np.linalg.norm(f[:, self._slices["gravity_b"]], axis=1)
+        plausible = np.all(inside, axis=1)
+        plausible &= np.abs(g_norm - 1.0) <= self.config.gravity_norm_tolerance
+        good = finite & plausible
+        if np.all(good):
+            return f
+        n_nonfinite, n_implausible = int((~finite).sum()), int((finite & ~plausible).sum())
+        self._dropped["nonfinite_proprio"] += n_nonfinite
+        self._dropped["implausible_proprio"] += n_implausible
+        if n_implausible:
+            row = int(np.flatnonzero(finite & ~plausible)[0])
+            log.warning(
+                "dropped %d implausible proprio frame(s) (first: %s)",
+                n_implausible,
+                self._describe_implausible(f[row]),
+            )
+        if n_nonfinite:
+            log.warning("dropped %d non-finite proprio frame(s)", n_nonfinite)
+        return f[good]
+
+    def _describe_implausible(self, frame: np.ndarray) -> str:
+        """Which field of one implausible frame is out of its range, for the log."""
+        for name, sl in self._slices.items():
+            v, lo, hi = frame[sl], self._frame_lo[sl], self._frame_hi[sl]
+            bad = np.flatnonzero((v < lo) | (v > hi))
+            if bad.size:
+                i = int(bad[0])
+                return f"{name}[{i}] = {v[i]:.4g} outside [{lo[i]:.4g}, {hi[i]:.4g}]"
+        g = float(np.linalg.norm(frame[self._slices["gravity_b"]]))
+        return f"|gravity_b| = {g:.4g}, not within {self.config.gravity_norm_tolerance:g} of 1"
 
     def compose_frame(
         self,
@@ -369,29 +587,62 @@ class GuidePolicyRunner:
         return frame
 
     # ----------------------------------------------------------------------------- depth
-    def preprocess(self, depth_m: np.ndarray) -> np.ndarray:
+    def preprocess(self, depth_m: np.ndarray, depth_scale: float | None = None) -> np.ndarray:
         """The policy frame ``(30, 43)`` float32 in [-0.5, 0.5] of a raw depth frame.
 
         Args:
             depth_m: ``(k*height, k*width)`` (full frame) or ``(k*crop_height, k*crop_width)``
-                z-depth in metres, k a positive integer; must be finite (pixels <= 0 mean
-                'no data' and read ``far``).
+                z-depth in metres, k a positive integer, or uint16 sensor units with a
+                ``depth_scale``; finite, in ``[0, config.max_depth_m]`` (0 means 'no data'
+                and reads ``far``).
+            depth_scale: metres per unit of an integer frame (default ``config.depth_scale``).
 
-        Raises ValueError on a wrong shape or non-finite pixels.
+        Raises ValueError on a wrong shape or dtype, or a NaN / inf / impossible pixel (a
+        frame with many 'no data' pixels is preprocessed; :meth:`step` calls it a fault).
         """
-        d = self._check_depth(depth_m)
-        if not np.all(np.isfinite(d)):
-            raise ValueError("depth frame has NaN / inf pixels")
+        d = self._check_depth(depth_m, depth_scale)
+        fault = self._depth_fault(d)
+        if fault in ("nonfinite_depth", "implausible_depth"):
+            raise ValueError(
+                f"depth frame is unusable ({fault}): pixels must be finite metres in "
+                f"[0, max_depth_m = {self.config.max_depth_m:g}]"
+            )
         return self._preprocess_checked(d)
 
-    def _check_depth(self, depth_m: np.ndarray) -> np.ndarray:
+    def _check_depth(self, depth_m: np.ndarray, depth_scale: float | None) -> np.ndarray:
         d = np.asarray(depth_m)
         if d.ndim != 2:
             raise ValueError(f"depth frame must be 2-D (H, W) in metres, got shape {d.shape}")
         if not np.issubdtype(d.dtype, np.number) or np.issubdtype(d.dtype, np.complexfloating):
             raise ValueError(f"depth frame must be real numbers in metres, got dtype {d.dtype}")
         raw_scale(d.shape, self.camera)  # ValueError listing the accepted shapes
+        if np.issubdtype(d.dtype, np.integer):
+            scale = self.config.depth_scale if depth_scale is None else depth_scale
+            if scale is None:
+                raise ValueError(
+                    f"depth frame has integer dtype {d.dtype} (raw sensor units, e.g. RealSense "
+                    "Z16 millimetres), not metres: pass depth_scale (metres per unit, 0.001 on "
+                    "a D435i) to step() or PolicyRunnerConfig, or convert it with "
+                    "guide.deploy.realsense.z16_to_metres"
+                )
+            return z16_to_metres(d, float(scale))
         return d.astype(np.float32, copy=False)
+
+    def _depth_fault(self, d: np.ndarray) -> str | None:
+        """The fault name of a metre frame, or None when it can be fed to the policy."""
+        if not np.all(np.isfinite(d)):
+            return "nonfinite_depth"
+        if float(d.min()) < 0.0 or float(d.max()) > self.config.max_depth_m:
+            log.warning(
+                "depth frame spans [%.4g, %.4g] m, outside [0, max_depth_m = %g] m",
+                float(d.min()),
+                float(d.max()),
+                self.config.max_depth_m,
+            )
+            return "implausible_depth"
+        if float(np.mean(d <= 0.0)) > self.config.max_invalid_depth_fraction:
+            return "invalid_depth"
+        return None
 
     def _preprocess_checked(self, d: np.ndarray) -> np.ndarray:
         out = np.asarray(preprocess_depth(d[None], self.camera, noise=None), dtype=np.float32)
@@ -403,8 +654,23 @@ class GuidePolicyRunner:
         return out[0]
 
     # ----------------------------------------------------------------------------- step
+    def _proprio_fault(self) -> str | None:
+        """The fault name of the proprio frames pushed since the last step, or None."""
+        for name in DROPPED_FRAME_FAULTS:
+            if self._dropped[name]:
+                self._dropped = dict.fromkeys(DROPPED_FRAME_FAULTS, 0)
+                return name
+        if self._high is None:
+            return "missing_proprio"
+        if self._fresh == 0:
+            return "stale_proprio"
+        need = 1 if self._good_steps == 0 else self.config.min_new_proprio_frames
+        return "missing_proprio" if self._fresh < need else None
+
     def _fault(self, name: str) -> RunnerOutput:
         self._prev_cmd = np.zeros(3, np.float32)
+        self._fresh = 0
+        self._fault_counts[name] += 1
         out = RunnerOutput(
             cmd=np.zeros(3, np.float32),
             raw=np.zeros(3, np.float32),
@@ -419,28 +685,24 @@ class GuidePolicyRunner:
         log.warning("runner fault %s at step %d: zero twist", name, out.step)
         return out
 
-    def step(self, depth_m: np.ndarray) -> RunnerOutput:
+    def step(self, depth_m: np.ndarray, depth_scale: float | None = None) -> RunnerOutput:
         """One 10 Hz policy step on the newest depth frame and the frames pushed since.
 
         Args:
-            depth_m: ``(H, W)`` raw z-depth in metres (accepted shapes: :meth:`preprocess`).
+            depth_m: ``(H, W)`` raw z-depth in metres, or uint16 sensor units with a
+                ``depth_scale`` (accepted shapes: :meth:`preprocess`).
+            depth_scale: metres per unit of an integer frame (default ``config.depth_scale``;
+                ignored for float frames).
 
         Returns:
             :class:`RunnerOutput`; see the module docstring for halt and fault semantics.
         """
         if self._goal0 is None:
             raise RuntimeError("step before reset(goal0)")
-        d = self._check_depth(depth_m)
-        if self._dropped:
-            self._dropped = 0
-            return self._fault("nonfinite_proprio")
-        need = 1 if self._good_steps == 0 else self.config.min_new_proprio_frames
-        if self._high is None or self._new_frames < need:
-            return self._fault("missing_proprio")
-        if not np.all(np.isfinite(d)):
-            return self._fault("nonfinite_depth")
-        if float(np.mean(d <= 0.0)) > self.config.max_invalid_depth_fraction:
-            return self._fault("invalid_depth")
+        d = self._check_depth(depth_m, depth_scale)
+        fault = self._proprio_fault() or self._depth_fault(d)
+        if fault is not None:
+            return self._fault(fault)
         frame = self._preprocess_checked(d)
 
         latest = self._high[-1:]
@@ -470,7 +732,7 @@ class GuidePolicyRunner:
             self._state_out_to_in[name]: o
             for name, o in zip(self._out_names[self._n_head :], outs[self._n_head :])
         }
-        self._new_frames = 0
+        self._fresh = 0
         self._good_steps += 1
         self._last = (vel, goal, spawn)
 
