@@ -152,3 +152,22 @@ def test_interrupted_run_saves_its_checkpoint_and_exits_130(tmp_path, monkeypatc
 def test_train_rejects_iterations_below_one_before_writing(tmp_path, capsys, iterations):
     assert _train(tmp_path / "runs", "--iterations", iterations) == 2
     assert "--iterations" in capsys.readouterr().err and not (tmp_path / "runs").exists()
+
+
+def test_interrupted_recipe_exits_130_with_its_stage_checkpoint(tmp_path, monkeypatch):
+    from guide.rl.estimator import EstimatorTrainer
+
+    iterate = EstimatorTrainer.iterate
+
+    def interrupted(self):
+        signal.raise_signal(signal.SIGINT)
+        return iterate(self)
+
+    monkeypatch.setattr(EstimatorTrainer, "iterate", interrupted)
+    small = ["--estimator.iterations", "3", "--estimator.num-envs", "2", "--estimator.num-steps",
+             "4", "--estimator.num-mini-batches", "1", "--estimator.num-epochs", "1"]  # fmt: skip
+    out = tmp_path / "runs"
+    assert _train(out, "--stages", "estimator", "ppo", *small) == 130
+    ckpt = load_checkpoint(out / "r" / "estimator.pt")
+    assert ckpt["iteration"] == 1 and not ckpt["complete"]
+    assert not (out / "r" / "last.pt").exists()
