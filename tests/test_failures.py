@@ -205,3 +205,16 @@ def test_eval_prints_the_tables_before_a_failing_write(tmp_path, monkeypatch, ca
     captured = capsys.readouterr()
     assert "| Oracle (shortest path) | 100.0 |" in captured.out
     assert "writing the results failed" in captured.err
+
+
+def test_train_into_an_unwritable_out_fails_before_the_build(tmp_path, monkeypatch, capsys):
+    import guide.workflows.factory
+
+    def never(*args, **kwargs):
+        raise AssertionError("the env was built before the run directory was checked")
+
+    monkeypatch.setattr(guide.workflows.factory, "make_runner", never)
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert main(["train", "--preset", "smoke", "--out", str(blocker / "runs")]) == 2
+    assert str(blocker) in _one_line_error(capsys)

@@ -15,6 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from guide.cli.errors import one_line
 from guide.config.base import ConfigError, require_device
 from guide.config.eval import SETTINGS, EvalConfig
 
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             args.drive,
         )  # fmt: skip
     except (ValueError, FileNotFoundError) as err:
-        print(f"guide eval: {err}", file=sys.stderr)
+        print(f"guide eval: {one_line(str(err))}", file=sys.stderr)
         return 2
     check_outputs(args)  # before the first episode
     bars: dict[str, tqdm] = {}

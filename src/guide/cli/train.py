@@ -129,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     plan = _plan_run_dir(cfg, known, argv, ctx)
     if ctx.is_main:
         log.info("%s", plan.note)
+        plan.path.mkdir(parents=True, exist_ok=True)  # an unwritable --out fails before the build
     cfg = override(cfg, {"runner.out": str(plan.path.parent), "runner.run_name": plan.path.name})
     if tuple(cfg.stages) != ("ppo",):
         if ctx.enabled:
