@@ -6,6 +6,11 @@ Examples::
     guide eval --baseline oracle --setting maze-hard --layouts 10 --episodes 100
     guide eval --checkpoint models/cpu-full.pt --drive oracle --setting all --no-deployment
     guide eval --checkpoint runs/cpu/last.pt --setting cluttered-easy --backend mujoco
+
+Bad input -- sizes (``--layouts``, ``--episodes``, ``--num-envs`` >= 1, episodes >= layouts),
+the device, the checkpoint, an output (``--json``, ``--markdown``, ``--plots``) that cannot be
+written -- is refused before the first episode (exit 2, one line on stderr). The tables are
+printed before the files are written; a write that fails at the end exits 1.
 """
 
 from __future__ import annotations
