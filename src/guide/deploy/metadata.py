@@ -21,7 +21,8 @@ also copied to their own ``guide.*`` keys so tools such as Netron show them). Th
   self-check: max |onnx - torch| and the tolerance).
 
 This module needs only ``json`` (and ``guide.contracts``) and, to write or read from a file,
-``onnx``; the runner reads the same document through onnxruntime without it.
+``onnx``; the runner reads the same document through onnxruntime (it parses the file with
+``onnx`` only to check that every weight is finite).
 """
 
 from __future__ import annotations

@@ -8,7 +8,10 @@ As in the paper's deployment, each frame goes through the SDK's own post-process
 disparity, spatial filter, temporal filter, back to depth (``RealSenseConfig``) — and is handed
 to the runner as z-depth in metres, ``(height, width)`` float32, with 0 where the sensor has
 no data (the runner reads those pixels as ``far``, like the simulated dropout). The structural
-preprocessing (clip, normalize, crop, pool) is the runner's, shared with simulation.
+preprocessing (clip, normalize, crop, pool) is the runner's, shared with simulation. A raw
+uint16 frame handed to the runner directly needs its unit (``PolicyRunnerConfig.depth_scale``
+or ``step(..., depth_scale=)``: the runner converts with :func:`z16_to_metres`); without one
+the runner refuses it rather than read millimetres as metres.
 
 Pick a stream that is an integer multiple of the policy's camera model (the default 424x240 is
 4x the 106x60 model, with the D435i's ~87x58 deg depth FOV); :meth:`RealSenseDepth.fov_deg`
