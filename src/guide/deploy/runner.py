@@ -34,8 +34,8 @@ compose_frame` does that from the raw measurements.
   after ``reset`` fills all 8 slots (as in simulation).
 - Depth preprocessing: ``guide.sensors.preprocess_depth(frame, camera, noise=None)``, the
   function the env uses: pixels == 0 (the RealSense "no data" value) read ``far`` like the
-  simulated dropout (negative pixels are a fault, below), then clip to ``[near, far]``, normalize to [-0.5, 0.5], centre crop,
-  average pool to 30x43. The frame may be the camera model's full frame ``(k*height,
+  simulated dropout (negative pixels are a fault, below), then clip to ``[near, far]``,
+  normalize to [-0.5, 0.5], centre crop, average pool to 30x43. The frame may be the camera model's full frame ``(k*height,
   k*width)`` or its crop ``(k*crop_height, k*crop_width)`` for an integer ``k >= 1`` (e.g. a
   240x424 D435i stream for the 60x106 model, k = 4); anything else is a ValueError.
 - The graph runs on the histories, the depth buffer, ``goal0`` and the recurrent state, and
@@ -52,8 +52,8 @@ compose_frame` does that from the raw measurements.
 
 Bad input
 ---------
-The runner never commands a twist computed from input it cannot trust; every check below is
-cheap (numpy over one frame) and runs at every call.
+The runner never commands a twist computed from input it cannot trust. The file is checked
+once at load; the per-call checks are numpy over the one frame given (no per-pixel Python).
 
 - Loading: a missing file is FileNotFoundError; a file onnxruntime cannot parse (truncated,
   corrupt, not ONNX) is a ValueError naming the file; a graph with a NaN / inf initializer or
