@@ -19,7 +19,7 @@ from guide.bench import (
     time_call,
     validate_results,
 )
-from guide.bench.harness import DEPTH_BACKENDS, PeakMemory
+from guide.bench.harness import DEPTH_BACKENDS, TERRAIN_KINDS, PeakMemory
 from guide.config.base import ConfigError
 from guide.config.rl import get_train_config
 
@@ -33,7 +33,15 @@ TINY = BenchConfig(
     train_iterations=1,
     matmul_size=128,
     threads=1,
+    mujoco_sizes=(4,),
+    terrain_levels=(0.0,),
+    terrain_layouts=1,
+    runner_depth_scale=1,
 )
+"""Every family at smoke size: ~35 s on 2 busy cores, most of it the whole iteration."""
+
+MAY_BE_ZERO = {"env_resets_per_step"}
+"""Counts that are 0 when nothing happened (no episode ended in the few smoke steps)."""
 
 
 @pytest.fixture(scope="module")
@@ -52,16 +60,28 @@ def _positive(x) -> bool:
 
 def test_tiny_run_has_every_key_with_its_structure(tiny):
     assert set(tiny) == set(FIGURES) | {"meta", "targets"}
+    sizes = {"batch": {"1", "4"}, "matrix side": {"128"}, "N": {"4"}, "level %": {"0"},
+             "tiles": {"4"}}  # fmt: skip
+    sizes_of = {"runner": {"1"}}  # the robot's batch only
+    noted = " ".join(tiny["meta"]["notes"])
     for key, fig in FIGURES.items():
         if fig.nested:
-            assert set(tiny[key]) == set(DEPTH_BACKENDS)
+            assert set(tiny[key]) == set(fig.nested)
             leaves = list(tiny[key].values())
         else:
             leaves = [tiny[key]]
-        expected = {"batch": {"1", "4"}, "matrix side": {"128"}, "N": {"4"}}[fig.keyed_by]
+        expected = sizes_of.get(fig.family, sizes[fig.keyed_by])
         for leaf in leaves:
             assert set(leaf) == expected, key
-            assert all(_positive(v) for v in leaf.values()), (key, leaf)
+            for v in leaf.values():  # a number, or None where a note says why (a backend absent)
+                if v is None:
+                    assert key in noted, (key, noted)
+                elif key in MAY_BE_ZERO:
+                    assert v >= 0, (key, leaf)
+                else:
+                    assert _positive(v), (key, leaf)
+    assert set(FIGURES["depth_rays_per_s"].nested) == set(DEPTH_BACKENDS)
+    assert set(FIGURES["terrain_generate_ms"].nested) == set(TERRAIN_KINDS)
     validate_results(tiny)
     meta = tiny["meta"]
     assert meta["machine"]["torch_threads"] == 1 and meta["depth_threads"] >= 1
@@ -74,6 +94,7 @@ def test_tiny_run_figures_are_consistent(tiny):
     # whole iteration: samples = T * N per iteration
     assert tiny["train_samples_per_s"]["4"] == pytest.approx(steps * n / tiny["iteration_s"]["4"])
     assert 0.0 < tiny["env_fraction"]["4"] < 1.0
+    assert tiny["train_rollout_s"]["4"] + tiny["train_update_s"]["4"] <= tiny["iteration_s"]["4"]
     # MFU = FLOPs/sample * samples/s / matmul rate
     mfu = (
         tiny["update_mflop_per_sample"]["4"] * 1e6 * tiny["update_samples_per_s"]["4"]
@@ -95,6 +116,7 @@ def test_json_round_trip(tiny, tmp_path):
     for key in FIGURES:
         assert key in text
     assert "targets" in text and "machine:" in text
+    assert "columns: level %" in text and "columns: tiles" in text  # their own blocks
 
 
 def test_unknown_only_key_lists_valid_keys():
@@ -176,7 +198,9 @@ def test_evaluate_targets():
 
 def test_bench_config_validation():
     for kw in ({"sizes": ()}, {"sizes": (0,)}, {"repeats": 0}, {"device": "tpu"},
-               {"train_sizes": (-4,)}, {"matmul_size": 2}):  # fmt: skip
+               {"train_sizes": (-4,)}, {"matmul_size": 2}, {"mujoco_sizes": (0,)},
+               {"terrain_levels": (1.5,)}, {"terrain_levels": ()}, {"terrain_layouts": 0},
+               {"runner_depth_scale": 0}):  # fmt: skip
         with pytest.raises(ConfigError):
             BenchConfig(**kw)
     assert BenchConfig(sizes=(8,)).resolved_train_sizes == (8,)

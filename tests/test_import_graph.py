@@ -217,8 +217,6 @@ def test_no_cycle_between_packages():
 KNOWN_MODULE_CYCLES = {
     # GuideActorCritic.export_actor() imports the export module, which types with the model
     frozenset({"guide.networks.guide_net", "guide.networks.export"}),
-    # the harness dispatches to the figure modules, which use its RunContext and put()
-    frozenset({"guide.bench.harness", "guide.bench.actor"}),
 }
 """Lazy import cycles inside one package that predate this test; remove an entry when the
 cycle goes (the test says so), never add one."""

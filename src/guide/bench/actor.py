@@ -4,6 +4,10 @@ The model is the bench preset's network and variant (``guide.workflows.factory.b
 in eval mode; its inputs are random observations of the env's shapes. The recurrent state comes
 from one earlier ``act`` call, so the depth feature cache is warm and only the newest frame is
 encoded, as in a rollout. Batch 1 is the robot's case; 2048 a GPU-scale rollout.
+
+``actor_depth_cnn_ms`` is the model's depth CNN alone on one new frame per env (what the
+rollout's feature cache encodes each step); ``actor_depth_cache_speedup`` is the same CNN on
+all the history's frames per env (8, the uncached path) over it.
 """
 
 from __future__ import annotations
@@ -47,7 +51,8 @@ def build_model(ctx: RunContext) -> torch.nn.Module:
 
 
 def measure(ctx: RunContext) -> None:
-    """Fill ``actor_ms_per_step[batch]`` for every ``cfg.actor_batches``."""
+    """Fill ``actor_ms_per_step[batch]`` and the depth-CNN figures for every
+    ``cfg.actor_batches``."""
     model = build_model(ctx).eval()
     gen = torch.Generator(device="cpu").manual_seed(ctx.cfg.seed + 3)
     act_gen = torch.Generator(device=ctx.device).manual_seed(ctx.cfg.seed + 4)
@@ -60,4 +65,25 @@ def measure(ctx: RunContext) -> None:
             with torch.inference_mode():
                 model.act(obs, state, generator=act_gen)
 
-        put(ctx.results, "actor_ms_per_step", b, 1e3 * ctx.timing(one).median_s)
+        if "actor_ms_per_step" in ctx.results:
+            put(ctx.results, "actor_ms_per_step", b, 1e3 * ctx.timing(one).median_s)
+        depth_cnn(ctx, model, obs["depth"], b)
+
+
+def depth_cnn(ctx: RunContext, model: torch.nn.Module, depth: torch.Tensor, b: int) -> None:
+    """Fill ``actor_depth_cnn_ms[b]`` and ``actor_depth_cache_speedup[b]`` from the depth
+    windows ``depth (b, F, H, W)`` (None with a note for a model without a depth CNN)."""
+    keys = ("actor_depth_cnn_ms", "actor_depth_cache_speedup")
+    if not any(k in ctx.results for k in keys):
+        return
+    cnn = getattr(model, "depth_cnn", None)
+    if cnn is None:
+        ctx.skip(keys, [b], "the model has no depth_cnn")
+        return
+    newest = depth[:, -1].contiguous()
+    every = depth.reshape(-1, *depth.shape[2:])
+    with torch.inference_mode():
+        t1 = ctx.timing(lambda: cnn(newest)).median_s
+        t_all = ctx.timing(lambda: cnn(every)).median_s
+    put(ctx.results, "actor_depth_cnn_ms", b, 1e3 * t1)
+    put(ctx.results, "actor_depth_cache_speedup", b, t_all / t1)

@@ -23,6 +23,15 @@ class BenchConfig:
     ``peak_memory_mb``), which cost a full PPO iteration each; None: the same as ``sizes``."""
     actor_batches: tuple[int, ...] = (1, 2048)
     """Batch sizes of ``actor_ms_per_step`` (1 = the robot, 2048 = a GPU-scale rollout) [envs]."""
+    mujoco_sizes: tuple[int, ...] = (16, 64)
+    """``N`` of the MuJoCo figures (a CPU physics step per env: far slower than the surrogate)."""
+    terrain_levels: tuple[float, ...] = (0.0, 1.0)
+    """Difficulty levels in [0, 1] of the per-tile terrain figures (keyed by level x 100)."""
+    terrain_layouts: int = 8
+    """Distinct tiles (seeds) a per-tile terrain figure cycles through [count]."""
+    runner_depth_scale: int = 4
+    """Raw depth frames of ``runner_preprocess_ms`` / ``runner_step_ms`` are this many times the
+    camera model's resolution (4: a 240 x 424 D435i stream) [factor]."""
     preset: str = "cpu"
     """``guide.config.rl.TRAIN_PRESETS`` entry whose env, network and PPO settings are measured."""
     device: str = "cpu"
@@ -49,7 +58,7 @@ class BenchConfig:
     """Label only: True when the ``quick`` preset (or ``--quick``) produced this config."""
 
     def __post_init__(self) -> None:
-        for name in ("sizes", "actor_batches"):
+        for name in ("sizes", "actor_batches", "mujoco_sizes"):
             vals = getattr(self, name)
             if not vals or any(not isinstance(v, int) or v < 1 for v in vals):
                 raise ConfigError(f"BenchConfig.{name} must be positive ints, got {vals!r}")
@@ -66,6 +75,15 @@ class BenchConfig:
             )
         if not self.min_repeat_s >= 0:
             raise ConfigError(f"BenchConfig.min_repeat_s must be >= 0 [s], got {self.min_repeat_s}")
+        if not self.terrain_levels or any(not 0.0 <= v <= 1.0 for v in self.terrain_levels):
+            raise ConfigError(
+                f"BenchConfig.terrain_levels must be levels in [0, 1], got {self.terrain_levels!r}"
+            )
+        if self.terrain_layouts < 1 or self.runner_depth_scale < 1:
+            raise ConfigError(
+                "BenchConfig.terrain_layouts and runner_depth_scale must be >= 1, got "
+                f"{self.terrain_layouts}, {self.runner_depth_scale}"
+            )
         if self.matmul_size < 16:
             raise ConfigError(f"BenchConfig.matmul_size must be >= 16, got {self.matmul_size}")
         if self.threads < 0 or self.depth_threads < 0:
@@ -84,6 +102,8 @@ BENCH_PRESETS: dict[str, BenchConfig] = {
     "quick": BenchConfig(
         sizes=(64, 256),
         train_sizes=(64,),
+        mujoco_sizes=(16,),
+        terrain_layouts=3,
         repeats=3,
         warmup=1,
         min_repeat_s=0.05,

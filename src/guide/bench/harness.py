@@ -2,48 +2,49 @@
 
 A *figure* is one measured quantity under a fixed JSON key (:data:`FIGURES`), stored as a dict
 keyed by the size it was measured at, as a string (``{"64": 1234.5, "256": ...}``); the size is
-the number of parallel envs ``N`` except for ``actor_ms_per_step`` (batch size) and
-``matmul_gflops`` (matrix side). ``depth_rays_per_s`` nests one level deeper, by backend
-(``{"warp": {"64": ...}, "extrusion": {...}}``). Besides the figures a result holds ``meta``
-(machine, versions, settings, notes) and ``targets`` (issue 10's goals at N = 256 and whether
-they were met). A figure that could not be measured at a size reads ``None`` there and says why
-in ``meta["notes"]``.
+the number of parallel envs ``N`` unless the figure's ``keyed_by`` says otherwise (``batch``,
+``matrix side``, ``level %``, ``tiles``). ``depth_rays_per_s`` nests one level deeper, by
+backend (``{"warp": {"64": ...}, "extrusion": {...}}``), the per-tile terrain figures by tile
+kind. Besides the figures a result holds ``meta`` (machine, versions, settings, notes) and
+``targets`` (issue 10's goals at N = 256 and whether they were met). A figure that could not
+be measured at a size (an optional backend absent, a size too small) reads ``None`` there and
+says why in ``meta["notes"]`` (:meth:`RunContext.skip`).
 
 Timing: :func:`time_call` makes ``warmup`` untimed calls, then ``repeats`` timed repeats, each
 looping the call until it lasted at least ``min_repeat_s``; the figure is the median per-call
-time. CUDA work is synchronised before every clock read.
+time. CUDA work is synchronised before every clock read. The families
+(``guide.bench.<family>``) measure with it through :class:`RunContext`;
+:mod:`guide.bench.suite` runs them. This module imports none of them.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import datetime
-import gc
+import importlib
 import json
-import logging
 import math
 import os
 import platform
 import resource
 import statistics
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from guide.bench.config import BenchConfig
-from guide.config.base import ConfigError, to_dict
-
-log = logging.getLogger(__name__)
+from guide.config.base import ConfigError
 
 SCHEMA_VERSION = 1
 """Version of the JSON layout written by :func:`save_results` (bump on incompatible changes)."""
 
 DEPTH_BACKENDS = ("warp", "extrusion", "torch")
 """Backends of ``depth_rays_per_s`` (the nested level of that figure)."""
+
+TERRAIN_KINDS = ("maze", "cluttered")
+"""Tile kinds of the per-tile terrain figures (their nested level; ``guide.terrain.KINDS``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,11 +54,12 @@ class Figure:
     key: str
     """JSON key (stable)."""
     family: str
-    """Measuring module: ``depth``, ``locomotion``, ``env``, ``actor``, ``update``, ``train``."""
+    """Measuring module ``guide.bench.<family>`` (one of :data:`FAMILIES`)."""
     unit: str
     """Unit of the stored value."""
     keyed_by: str
-    """What the inner keys are: ``N`` (parallel envs), ``batch`` or ``matrix side``."""
+    """What the inner keys are: ``N`` (parallel envs), ``batch``, ``matrix side``, ``level %``
+    (terrain difficulty x 100) or ``tiles``."""
     text: str
     """One-line description (table label and docs)."""
     scale: float = 1.0
@@ -65,7 +67,7 @@ class Figure:
     table_unit: str = ""
     """... in this unit (default: ``unit``)."""
     nested: tuple[str, ...] = ()
-    """Names of an extra level between the key and the sizes (depth backends)."""
+    """Names of an extra level between the key and the sizes (depth backends, tile kinds)."""
 
 
 FIGURES: dict[str, Figure] = {
@@ -79,14 +81,34 @@ FIGURES: dict[str, Figure] = {
                "extrusion pixels within 1 cm of the Warp reference"),
         Figure("depth_torch_within_1e4_pct", "depth", "%", "N",
                "torch-backend pixels within 0.1 mm of the Warp reference"),
+        Figure("depth_preprocess_ms", "depth", "ms", "N",
+               "preprocess_depth of the N rendered frames, no noise"),
+        Figure("depth_noise_preprocess_ms", "depth", "ms", "N",
+               "the env's depth noise + preprocess_depth of the N frames (what follows a render)"),
         Figure("locomotion_substeps_per_s", "locomotion", "sub-steps/s", "N",
                "surrogate locomotion, 200 Hz sub-steps x envs", 1e6, "M/s"),
+        Figure("locomotion_substeps_per_s_open", "locomotion", "sub-steps/s", "N",
+               "the same on an open floor (no collision map)", 1e6, "M/s"),
         Figure("env_steps_per_s", "env", "steps/s", "N",
                "NavEnv policy steps x envs per second, depth included"),
         Figure("env_steps_per_s_warp_depth", "env", "steps/s", "N",
                "the same env with the Warp mesh depth caster (reference path)"),
+        Figure("env_locomotion_ms", "env", "ms", "N",
+               "env step breakdown: locomotion.step, per policy step of all N envs"),
+        Figure("env_depth_ms", "env", "ms", "N",
+               "env step breakdown: depth render + noise + preprocessing"),
+        Figure("env_resets_ms", "env", "ms", "N",
+               "env step breakdown: resetting the envs that finished"),
+        Figure("env_rest_ms", "env", "ms", "N",
+               "env step breakdown: the rest (commands, rewards, terminations, histories)"),
+        Figure("env_resets_per_step", "env", "envs/step", "N",
+               "envs reset per policy step during the breakdown (0 when none ended)"),
         Figure("actor_ms_per_step", "actor", "ms", "batch",
                "actor act() per policy step (inference mode)"),
+        Figure("actor_depth_cnn_ms", "actor", "ms", "batch",
+               "depth CNN on the newest frame of each env (the rollout's feature cache)"),
+        Figure("actor_depth_cache_speedup", "actor", "x", "batch",
+               "depth CNN on all history frames over the newest one only"),
         Figure("update_samples_per_s", "update", "samples/s", "N",
                "PPO gradient step on one mini-batch (N / mini-batches envs x T steps)"),
         Figure("update_mflop_per_sample", "update", "MFLOP", "N",
@@ -101,14 +123,47 @@ FIGURES: dict[str, Figure] = {
                "whole training iteration (rollout + PPO update), samples = T x N"),
         Figure("env_fraction", "train", "1", "N", "env.step share of a whole iteration"),
         Figure("iteration_s", "train", "s", "N", "wall time of one training iteration"),
+        Figure("train_rollout_s", "train", "s", "N",
+               "rollout part of an iteration (T steps of actor, critic and env)"),
+        Figure("train_update_s", "train", "s", "N",
+               "PPO-update part of an iteration (epochs x mini-batches)"),
         Figure("peak_memory_mb", "train", "MB", "N",
                "peak memory of all work at N, training included (CPU: RSS; CUDA: allocator)"),
+        Figure("runner_step_ms", "runner", "ms", "batch",
+               "onboard ONNX runner, 1 thread: 20 proprio pushes + one 10 Hz step"),
+        Figure("runner_graph_ms", "runner", "ms", "batch",
+               "onnxruntime session.run of the exported actor alone"),
+        Figure("runner_preprocess_ms", "runner", "ms", "batch",
+               "the runner's preprocessing of one raw depth frame"),
+        *(Figure(f"terrain_{name}_ms", "terrain", "ms", "level %", text, nested=TERRAIN_KINDS)
+          for name, text in (
+              ("generate", "generate_layout of one tile (boxes + 0.05 m occupancy)"),
+              ("critic_map", "a fresh tile's 60 x 60 critic map"),
+              ("mesh", "a tile's triangle mesh (boxes + floor)"),
+              ("distance_field_first", "a fresh tile's first distance field (graph included)"),
+              ("distance_field", "a further distance field (cached graph: a reset's cost)"),
+              ("spawn_goal", "sample_spawn_goal of one pair on a fresh tile"),
+          )),
+        Figure("terrain_world_s", "terrain", "s", "tiles",
+               "the preset's curriculum world: generate every tile, build_world"),
+        Figure("mujoco_steps_per_s", "mujoco", "steps/s", "N",
+               "MuJoCo locomotion backend alone, open floor (policy steps x envs)"),
+        Figure("mujoco_steps_per_s_walls", "mujoco", "steps/s", "N",
+               "the same among a ring of 40 wall boxes"),
+        Figure("mujoco_env_steps_per_s", "mujoco", "steps/s", "N",
+               "the preset's env on the MuJoCo backend, depth included"),
     )
 }  # fmt: skip
 """Every figure the harness can measure, by JSON key."""
 
-FAMILIES = ("env", "depth", "locomotion", "train", "actor", "update")
-"""Measuring modules, in the order they run for each size."""
+FAMILIES = (
+    "env", "depth", "locomotion", "train", "actor", "update", "runner", "terrain", "mujoco"
+)  # fmt: skip
+"""Measuring modules (``guide.bench.<family>``); ``--only`` takes a family name for all its
+figures."""
+
+TABLE_BLOCKS = ("N", "batch", "matrix side")
+"""``keyed_by`` values sharing the table's main block; every other one gets a block of its own."""
 
 TARGETS: dict[str, tuple[str, str, float]] = {
     "env_steps_per_s": ("256", ">=", 2000.0),
@@ -120,18 +175,26 @@ TARGETS: dict[str, tuple[str, str, float]] = {
 
 # ---------------------------------------------------------------------------------- selection
 def resolve_only(only: tuple[str, ...] | list[str]) -> tuple[str, ...]:
-    """Figure keys to measure: ``only`` (validated) or every key of :data:`FIGURES`.
+    """Figure keys to measure: those of ``only`` (figure keys, or family names standing for all
+    their figures), validated, in the order given; empty: every key of :data:`FIGURES`.
 
     Raises:
-        ConfigError: an unknown key; the message lists the valid ones.
+        ConfigError: an unknown name; the message lists the valid keys and families.
     """
-    keys = tuple(k.strip() for k in only if k.strip())
-    bad = [k for k in keys if k not in FIGURES]
+    names = [k.strip() for k in only if k.strip()]
+    bad = [k for k in names if k not in FIGURES and k not in FAMILIES]
     if bad:
         raise ConfigError(
-            f"unknown figure key(s) {', '.join(map(repr, bad))}; valid keys: {', '.join(FIGURES)}"
+            f"unknown figure key(s) {', '.join(map(repr, bad))}; valid keys: {', '.join(FIGURES)};"
+            f" or a family: {', '.join(FAMILIES)}"
         )
-    return keys or tuple(FIGURES)
+    keys = [k for n in names for k in ([n] if n in FIGURES else family_keys(n))]
+    return tuple(dict.fromkeys(keys)) or tuple(FIGURES)
+
+
+def family_keys(family: str) -> tuple[str, ...]:
+    """The figure keys of ``family``, in registry order."""
+    return tuple(k for k, f in FIGURES.items() if f.family == family)
 
 
 # ---------------------------------------------------------------------------------- timing
@@ -273,7 +336,7 @@ def _cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def _load() -> float | None:
+def load_average() -> float | None:
     """1-minute load average (runnable processes; > cores means the figures are contended)."""
     return round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
 
@@ -301,7 +364,7 @@ def machine_info(device: torch.device | str) -> dict[str, Any]:
         "cpu_model": _cpu_model(),
         "cpu_count": os.cpu_count(),
         "cpus_usable": usable,
-        "load_average_1m": _load(),
+        "load_average_1m": load_average(),
         "platform": platform.platform(),
         "python": platform.python_version(),
         "torch": torch.__version__,
@@ -451,33 +514,49 @@ def _fmt(v: float | None, scale: float) -> str:
     return f"{x:.3f}"
 
 
-def format_table(results: Mapping[str, Any]) -> str:
-    """The figures of ``results`` as a text table (one row per figure / backend, one column
-    per size), preceded by the machine description and followed by the targets."""
-    rows: list[tuple[str, str, dict[str, Any]]] = []
+def _rows(results: Mapping[str, Any]) -> list[tuple[str, str, str, dict[str, Any]]]:
+    """``(block, row name, unit, {size: value})`` of every figure / sub-figure in ``results``."""
+    rows = []
     for key, fig in FIGURES.items():
         if key not in results:
             continue
+        block = "N" if fig.keyed_by in TABLE_BLOCKS else fig.keyed_by
         unit = fig.table_unit or fig.unit
         if fig.nested:
             for sub in fig.nested:
-                rows.append((f"{key}.{sub}", unit, results[key].get(sub, {})))
+                rows.append((block, f"{key}.{sub}", unit, results[key].get(sub, {})))
         else:
-            rows.append((key, unit, results[key]))
-    sizes = sorted({int(s) for _, _, d in rows for s in d})
-    name_w = max([len("figure")] + [len(r[0]) for r in rows])
-    unit_w = max([len("unit")] + [len(r[1]) for r in rows])
+            rows.append((block, key, unit, results[key]))
+    return rows
+
+
+def _block(rows: list[tuple[str, str, str, dict[str, Any]]], caption: str) -> list[str]:
+    """One table block: a caption, a header with one column per size, one line per row."""
+    sizes = sorted({int(s) for *_, d in rows for s in d})
+    name_w = max([len("figure")] + [len(r[1]) for r in rows])
+    unit_w = max([len("unit")] + [len(r[2]) for r in rows])
     head = f"{'figure':<{name_w}}  {'unit':<{unit_w}}" + "".join(f"{s:>11}" for s in sizes)
-    lines = []
-    if "meta" in results:
-        lines.append(describe_machine(results["meta"]))
-    lines += ["", "columns: N parallel envs (actor: batch; matmul: matrix side)", head]
-    lines.append("-" * len(head))
-    for name, unit, d in rows:
-        base = name.split(".")[0]
-        scale = FIGURES[base].scale
+    lines = ["", caption, head, "-" * len(head)]
+    for _, name, unit, d in rows:
+        scale = FIGURES[name.split(".")[0]].scale
         cells = "".join(f"{_fmt(d.get(str(s)), scale):>11}" for s in sizes)
         lines.append(f"{name:<{name_w}}  {unit:<{unit_w}}{cells}")
+    return lines
+
+
+def format_table(results: Mapping[str, Any]) -> str:
+    """The figures of ``results`` as a text table (one row per figure / sub-figure, one column
+    per size; a block per kind of size), preceded by the machine description and followed by
+    the targets and notes."""
+    rows = _rows(results)
+    lines = [describe_machine(results["meta"])] if "meta" in results else []
+    blocks = list(dict.fromkeys(r[0] for r in rows))
+    for block in blocks:
+        caption = (
+            "columns: N parallel envs (actor, runner: batch; matmul: matrix side)"
+            if block == "N" else f"columns: {block}"
+        )  # fmt: skip
+        lines += _block([r for r in rows if r[0] == block], caption)
     targets = results.get("targets") or {}
     if targets:
         lines.append("")
@@ -495,10 +574,10 @@ def format_table(results: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-# ---------------------------------------------------------------------------------- run
+# ---------------------------------------------------------------------------------- context
 @dataclasses.dataclass
 class RunContext:
-    """What the figure modules share during one run."""
+    """What the figure modules share during one run (built by :func:`guide.bench.suite.run`)."""
 
     cfg: BenchConfig
     """The harness settings."""
@@ -517,122 +596,36 @@ class RunContext:
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Entries the figure modules add to ``meta`` (e.g. the depth threads actually used)."""
 
-    def timing(self, fn: Callable[[], Any]) -> Timing:
-        """:func:`time_call` with this run's repeats / warm-up / device sync."""
+    def timing(self, fn: Callable[[], Any], warmup: int | None = None) -> Timing:
+        """:func:`time_call` with this run's repeats / warm-up (or ``warmup``) / device sync."""
         c = self.cfg
-        return time_call(fn, c.repeats, c.warmup, c.min_repeat_s, device_sync(self.device))
+        w = c.warmup if warmup is None else warmup
+        return time_call(fn, c.repeats, w, c.min_repeat_s, device_sync(self.device))
 
     def wants(self, family: str) -> bool:
         """True when a requested figure belongs to ``family``."""
         return any(FIGURES[k].family == family for k in self.results)
 
+    def skip(self, keys: tuple[str, ...] | list[str], sizes: Any, reason: str) -> None:
+        """Store None for the requested ``keys`` at every size of ``sizes`` (every sub-figure
+        of a nested one) and note ``reason`` once."""
+        wanted = [k for k in keys if k in self.results]
+        if not wanted:
+            return
+        for key in wanted:
+            for size in sizes:
+                for sub in FIGURES[key].nested or ("",):
+                    put(self.results, key, size, None, sub=sub)
+        note = f"{', '.join(wanted)}: {reason}"
+        if note not in self.notes:
+            self.notes.append(note)
 
-def run_benchmarks(cfg: BenchConfig) -> dict[str, Any]:
-    """Measure every requested figure at every size; returns the result dict (see module doc).
 
-    Raises:
-        ConfigError: unknown figure keys in ``cfg.only``, an unknown preset, or CUDA requested
-            where it is not available.
-    """
-    from guide.config.base import override
-    from guide.config.rl import get_train_config
-
-    keys = resolve_only(cfg.only)
-    device = torch.device(cfg.device)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("device cuda requested but torch.cuda.is_available() is False")
-    train_cfg = get_train_config(cfg.preset)
-    train_cfg = override(train_cfg, {"runner.device": str(device)})
-    threads_before = torch.get_num_threads()
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+def backend_missing(module: str) -> str | None:
+    """None when the optional backend ``module`` (e.g. ``mujoco``, ``onnxruntime``) imports,
+    else why not (the figures that need it then read None with this note)."""
     try:
-        return _run(cfg, keys, device, train_cfg)
-    finally:
-        torch.set_num_threads(threads_before)
-
-
-def _run(
-    cfg: BenchConfig, keys: tuple[str, ...], device: torch.device, train_cfg: Any
-) -> dict[str, Any]:
-    from guide.bench import actor as actor_mod
-    from guide.bench import depth as depth_mod
-    from guide.bench import env as env_mod
-    from guide.bench import locomotion as loco_mod
-    from guide.bench import train as train_mod
-    from guide.bench import update as update_mod
-
-    started = time.perf_counter()
-    meta: dict[str, Any] = {
-        "schema": SCHEMA_VERSION,
-        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "preset": cfg.preset,
-        "quick": cfg.quick,
-        "sizes": list(cfg.sizes),
-        "train_sizes": list(cfg.resolved_train_sizes),
-        "actor_batches": list(cfg.actor_batches),
-        "repeats": cfg.repeats,
-        "warmup": cfg.warmup,
-        "min_repeat_s": cfg.min_repeat_s,
-        "train_iterations": cfg.train_iterations,
-        "depth_threads": cfg.depth_threads or None,
-        "rollout_steps": train_cfg.ppo.num_steps,
-        "mini_batches": train_cfg.ppo.num_mini_batches,
-        "epochs": train_cfg.ppo.num_epochs,
-        "network": to_dict(train_cfg.network),
-        "variant": train_cfg.variant,
-        "machine": machine_info(device),
-    }
-    ctx = RunContext(cfg, train_cfg, device, empty_results(keys), [])
-    memory = PeakMemory(device)
-    meta["memory_method"] = memory.method
-    meta["rss_before_mb"] = {}
-    meta["section_s"] = {}
-
-    @contextlib.contextmanager
-    def clock(name: str) -> Iterator[None]:
-        log.info("bench %s ...", name)
-        t0 = time.perf_counter()
-        yield
-        meta["section_s"][name] = round(time.perf_counter() - t0, 2)
-        log.info("bench %s done in %.1f s", name, meta["section_s"][name])
-
-    env_families = [f for f in ("env", "depth", "locomotion") if ctx.wants(f)]
-    env_sizes = cfg.sizes if env_families else ()
-    train_sizes = cfg.resolved_train_sizes if ctx.wants("train") else ()
-    for n in sorted(set(env_sizes) | set(train_sizes)):
-        gc.collect()
-        meta["rss_before_mb"][str(n)] = rss_mb()
-        memory.reset()
-        with clock(f"build_env/{n}"):
-            env = env_mod.build_env(ctx, n)
-        if n in env_sizes:
-            for fam in env_families:
-                with clock(f"{fam}/{n}"):
-                    {"env": env_mod, "depth": depth_mod, "locomotion": loco_mod}[fam].measure(
-                        ctx, env, n
-                    )
-        if n in train_sizes:
-            with clock(f"train/{n}"):
-                train_mod.measure(ctx, env, n)
-            put(ctx.results, "peak_memory_mb", n, memory.peak_mb())
-        del env
-    if ctx.wants("actor") or ctx.wants("update"):
-        if ctx.obs_shapes is None:
-            env_mod.build_env(ctx, 1)  # the observation shapes of this preset's env
-    if ctx.wants("actor"):
-        with clock("actor"):
-            actor_mod.measure(ctx)
-    if ctx.wants("update"):
-        with clock("update"):
-            update_mod.measure(ctx)
-
-    meta["machine"]["load_average_1m_end"] = _load()
-    meta["duration_s"] = round(time.perf_counter() - started, 2)
-    meta["notes"] = ctx.notes
-    meta.update(ctx.meta)
-    out: dict[str, Any] = {"meta": meta}
-    out.update(ctx.results)
-    out["targets"] = evaluate_targets(ctx.results)
-    validate_results(out)
-    return out
+        importlib.import_module(module)
+    except ImportError as err:  # absent, or installed without its native library
+        return f"{module} does not import ({err})"
+    return None

@@ -13,7 +13,8 @@ gradient clipping, Adam) on ``B x T`` samples.
   (``epochs`` passes over ``T * N`` samples) takes ``epochs * T * N / update_samples_per_s``;
 - ``update_mflop_per_sample``: FLOPs of one such step counted by
   ``torch.utils.flop_counter.FlopCounterMode`` (matmuls, convolutions, attention, the GRU
-  scans; forward and backward), divided by ``B * T``;
+  scans; forward and backward; torch's CPU flash-attention kernels by the standard formula,
+  which the counter lacks), divided by ``B * T``;
 - ``matmul_gflops``: median rate of a ``matmul_size``-squared fp32 matmul in the same run;
 - ``update_mfu`` = ``update_mflop_per_sample * update_samples_per_s / matmul rate``;
 - ``feature_reuse_speedup``: the same step with ``evaluate(..., reencode_depth=True)`` (every
@@ -29,6 +30,7 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.utils import flop_counter
 from torch.utils.flop_counter import FlopCounterMode
 
 from guide.bench.actor import build_model, synthetic_obs
@@ -120,9 +122,31 @@ def fill_storage(ctx: RunContext, model: nn.Module, b: int, gen: torch.Generator
     return st
 
 
+def _sdpa_cpu_flop(query_shape: Any, key_shape: Any, value_shape: Any, *_: Any,
+                   **__: Any) -> int:  # fmt: skip
+    return flop_counter.sdpa_flop_count(query_shape, key_shape, value_shape)
+
+
+def _sdpa_cpu_backward_flop(
+    grad_out_shape: Any, query_shape: Any, key_shape: Any, value_shape: Any, *_: Any, **__: Any
+) -> int:
+    return flop_counter.sdpa_backward_flop_count(
+        grad_out_shape, query_shape, key_shape, value_shape
+    )
+
+
+CPU_ATTENTION_FLOPS = {
+    torch.ops.aten._scaled_dot_product_flash_attention_for_cpu: _sdpa_cpu_flop,
+    torch.ops.aten._scaled_dot_product_flash_attention_for_cpu_backward: _sdpa_cpu_backward_flop,
+}
+"""The standard attention FLOP formulas for torch's CPU flash-attention kernels, which
+``FlopCounterMode`` does not count by itself (it would read 0 for every CPU attention)."""
+
+
 def count_flops(fn: Any) -> int:
-    """FLOPs of one ``fn()`` call as ``FlopCounterMode`` counts them."""
-    counter = FlopCounterMode(display=False)
+    """FLOPs of one ``fn()`` call as ``FlopCounterMode`` counts them (CPU attention included:
+    :data:`CPU_ATTENTION_FLOPS`)."""
+    counter = FlopCounterMode(display=False, custom_mapping=CPU_ATTENTION_FLOPS)
     with counter:
         fn()
     return int(counter.get_total_flops())
