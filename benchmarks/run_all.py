@@ -5,8 +5,8 @@
     .venv/bin/python benchmarks/run_all.py --device cuda --sizes 256,1024,2048
 
 Every option is ``guide bench``'s (see ``guide bench --help``). Without ``--json`` the result
-goes to ``benchmarks/results/<UTC date>[-quick][-cuda].json``. The per-part scripts
-(``bench_depth.py``, ``bench_env.py``, ...) stay the place for breakdowns and one-off studies.
+goes to ``benchmarks/results/<UTC date>[-quick][-cuda].json``. A part's breakdown is its
+family: ``guide bench --only env`` (``guide bench --list``).
 """
 
 from __future__ import annotations

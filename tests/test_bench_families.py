@@ -27,6 +27,8 @@ def test_every_figure_belongs_to_a_family_and_only_takes_family_names():
     assert keys[0] == "env_steps_per_s" and keys[-1] == "mujoco_steps_per_s"
     assert set(keys) == set(family_keys("env")) | {"mujoco_steps_per_s"}
     assert len(keys) == len(set(keys))
+    assert resolve_only(["locomotion,terrain_world_s"]) == (*family_keys("locomotion"),
+                                                           "terrain_world_s")  # fmt: skip
     with pytest.raises(ConfigError, match=r"'bogus'.*or a family: env, depth"):
         resolve_only(["bogus"])
 

@@ -1,8 +1,8 @@
 """Configuration of the benchmark harness (``guide bench``).
 
 Only ``guide.config.base`` is imported, so this module can move to ``guide/config/bench.py``
-verbatim. ``BENCH_PRESETS`` holds ``full`` (the figures the lead reports) and ``quick`` (about
-two minutes on 2 cores; smaller sizes, fewer repeats).
+verbatim. ``BENCH_PRESETS`` holds ``full`` (the figures the lead reports) and ``quick`` (a few
+minutes on 2 cores; smaller sizes, fewer repeats).
 """
 
 from __future__ import annotations
@@ -53,7 +53,8 @@ class BenchConfig:
     seed: int = 0
     """Seed of the envs, models and random inputs (figures do not depend on it beyond noise)."""
     only: tuple[str, ...] = ()
-    """Figure keys to measure (``guide.bench.FIGURES``); empty: all of them."""
+    """Figure keys or family names to measure (``guide.bench.FIGURES`` / ``FAMILIES``; ``guide
+    bench --list``); empty: all of them."""
     quick: bool = False
     """Label only: True when the ``quick`` preset (or ``--quick``) produced this config."""
 

@@ -142,7 +142,7 @@ FIGURES: dict[str, Figure] = {
               ("mesh", "a tile's triangle mesh (boxes + floor)"),
               ("distance_field_first", "a fresh tile's first distance field (graph included)"),
               ("distance_field", "a further distance field (cached graph: a reset's cost)"),
-              ("spawn_goal", "sample_spawn_goal of one pair on a fresh tile"),
+              ("spawn_goal", "sample_spawn_goal of one pair 2-8 m apart (cached maps)"),
           )),
         Figure("terrain_world_s", "terrain", "s", "tiles",
                "the preset's curriculum world: generate every tile, build_world"),
@@ -176,12 +176,13 @@ TARGETS: dict[str, tuple[str, str, float]] = {
 # ---------------------------------------------------------------------------------- selection
 def resolve_only(only: tuple[str, ...] | list[str]) -> tuple[str, ...]:
     """Figure keys to measure: those of ``only`` (figure keys, or family names standing for all
-    their figures), validated, in the order given; empty: every key of :data:`FIGURES`.
+    their figures; an item may hold several, comma-separated), validated, in the order given;
+    empty: every key of :data:`FIGURES`.
 
     Raises:
         ConfigError: an unknown name; the message lists the valid keys and families.
     """
-    names = [k.strip() for k in only if k.strip()]
+    names = [k.strip() for item in only for k in item.split(",") if k.strip()]
     bad = [k for k in names if k not in FIGURES and k not in FAMILIES]
     if bad:
         raise ConfigError(
