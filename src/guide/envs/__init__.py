@@ -57,7 +57,8 @@ def make_env(
     Args:
         preset: preset name (unknown names raise ConfigError listing the valid ones) or a config.
         num_envs: N parallel envs.
-        seed: run seed (terrain tiles, spawn/goal draws, randomization, noise).
+        seed: run seed in [0, 2**63) (terrain tiles, spawn/goal draws, randomization,
+            noise); anything else raises ValueError naming ``seed``.
         device: torch device, e.g. ``"cpu"`` or ``"cuda"``.
         episodes: fixed episodes (benchmark / eval mode, curricula off); see ``EpisodeSpec``.
         **overrides: config fields by dotted path, e.g. ``**{"curriculum.terrain_levels": 4}``

@@ -33,6 +33,7 @@ import torch
 from guide.config.env import REWARD_GROUPS, EnvConfig
 from guide.contracts import observation_shapes
 from guide.envs import observations as O
+from guide.envs import streams
 from guide.envs.actions import check_action
 from guide.envs.build import build_parts
 from guide.envs.curriculum import (
@@ -47,6 +48,9 @@ from guide.envs.rewards import RewardContext
 from guide.envs.state import EpisodeState, EpisodeStateViews, load_tensor_state, tensor_state
 from guide.robot.command import filter_command
 
+MAX_SEED = 2**63
+"""Seeds are integers in ``[0, MAX_SEED)`` (what every generator and hash of the env takes)."""
+
 StepResult = tuple[
     dict[str, torch.Tensor], dict[str, torch.Tensor], torch.Tensor, torch.Tensor, dict[str, Any]
 ]
@@ -59,9 +63,13 @@ class NavEnv(EpisodeStateViews):
     Args:
         cfg: the env config (terrain, camera, depth noise, locomotion, rewards, filter, curricula).
         num_envs: N parallel envs.
-        seed: run seed; every random component derives its own generator from it.
+        seed: run seed in [0, 2**63); every random component derives its own generator from
+            it (fixed-episode mode: each episode its own streams, :mod:`guide.envs.streams`).
         device: torch device of every tensor.
         episodes: optional fixed episodes (see :meth:`set_episodes`); curricula are then off.
+
+    Raises:
+        ValueError: ``num_envs`` < 1, ``seed`` outside [0, 2**63), ``cfg`` not an EnvConfig.
 
     Implements ``guide.contracts.EpisodeEnv``. Attributes:
         num_envs, device, obs_shapes {key: shape without N} (``guide.contracts.
@@ -93,10 +101,15 @@ class NavEnv(EpisodeStateViews):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if not isinstance(cfg, EnvConfig):
             raise ValueError(f"cfg must be an EnvConfig, got {type(cfg).__name__}")
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not (
+            0 <= seed < MAX_SEED
+        ):
+            raise ValueError(f"seed must be an integer in [0, 2**63), got {seed!r}")
         self.cfg = cfg
         self.num_envs = n = int(num_envs)
         self.device = dev = torch.device(device)
         self.seed = int(seed)
+        self._stream_key = streams.seed_key(self.seed)
         self.step_dt = cfg.step_dt
         self.max_episode_steps = cfg.max_episode_steps
         from guide.robot.kinematics import standing_height
@@ -133,7 +146,11 @@ class NavEnv(EpisodeStateViews):
         self.locomotion, self.renderer, self.depth_noise = p.locomotion, p.renderer, p.depth_noise
         self.terms, self.observer = p.terms, p.observer
 
-    def _draw(self, low: Sequence[float], high: Sequence[float], m: int) -> torch.Tensor:
+    def _draw(
+        self, low: Sequence[float], high: Sequence[float], m: int, u: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``(m, 3)`` uniform in [low, high) per axis: of the uniforms ``u (m, 3)`` in [0, 1)
+        when given, else drawn from the env's generator."""
         # the bounds are made on the device once (a host-to-device copy per reset is a sync)
         key = (tuple(low), tuple(high))
         if key not in self._draw_bounds:
@@ -142,7 +159,9 @@ class NavEnv(EpisodeStateViews):
                 torch.tensor(high, dtype=torch.float32, device=self.device),
             )
         lo, hi = self._draw_bounds[key]
-        return lo + (hi - lo) * torch.rand((m, 3), generator=self._gen, device=self.device)
+        if u is None:
+            u = torch.rand((m, 3), generator=self._gen, device=self.device)
+        return lo + (hi - lo) * u
 
     # ------------------------------------------------------------------ fixed episodes
     def set_episodes(self, episodes: Sequence[EpisodeSpec]) -> dict[str, torch.Tensor]:
@@ -152,6 +171,9 @@ class NavEnv(EpisodeStateViews):
         each, in first-seen order); curricula are off. Env ``i`` plays episodes ``i, i + N, ...``;
         ``extras["episode"]["episode_index"]`` says which episode each ended record belongs to.
         An env with none left goes idle (``active`` False: zero command, no rewards, no records).
+        Each episode's randomness (command limits, locomotion, depth noise) is keyed by ``(seed,
+        episode index)`` and every per-env state restarts with it, so an episode plays the same
+        whatever ``num_envs`` and whichever env slot plays it (:mod:`guide.envs.streams`).
         """
         self._schedule = EpisodeSchedule(episodes, self.cfg.terrain)
         self._build(self._schedule.layouts, grid_shape=None)
@@ -240,12 +262,35 @@ class NavEnv(EpisodeStateViews):
         d_cell = self.goals.distance(goal_ids, spawn[:, :2])
         d_cell = torch.where(torch.isfinite(d_cell), d_cell, d_euc)
         s.start(ids, goal_ids, spawn, goal, goal0, d_euc, d_cell, self.max_episode_steps)
-        if cc.resample_on_reset:
+        loco_keys = None
+        if self._schedule is not None:
+            loco_keys = self._start_streams(ids)
+        elif cc.resample_on_reset:
             s.a_max[ids] = self._draw(cc.a_max_low, cc.a_max_high, ids.numel())
             s.da_max[ids] = self._draw(cc.da_max_low, cc.da_max_high, ids.numel())
         self.terms.start_explored(s, ids, spawn[:, :2])
         pose_w = torch.cat([self.world.to_world(s.tile[ids], spawn[:, :2]), spawn[:, 2:3]], -1)
-        self.locomotion.reset(ids, pose_w)
+        if loco_keys is None:
+            self.locomotion.reset(ids, pose_w)
+        else:
+            self.locomotion.reset(ids, pose_w, episode_keys=loco_keys)
+
+    def _start_streams(self, ids: torch.Tensor) -> torch.Tensor | None:
+        """Fixed-episode mode: start the episodes' own random streams in envs ``ids (M,)``
+        (keyed by the episode index, :mod:`guide.envs.streams`, so an episode draws the same
+        in any env slot and batch): the command limits ``a_max`` / ``da_max`` (drawn at every
+        episode start, whatever ``resample_on_reset``), the depth noise's seed (its frame
+        counter restarts). Returns the locomotion keys ``(M,)``, or None for a backend that does
+        not take them (``episode_keyed`` undeclared: its own per-env streams)."""
+        s, cc, key = self.state, self.cfg.command, self._stream_key
+        ep = s.episode_index[ids]
+        u = streams.uniforms(streams.episode_keys(key, ep, "command"), 6)
+        s.a_max[ids] = self._draw(cc.a_max_low, cc.a_max_high, ids.numel(), u[:, :3])
+        s.da_max[ids] = self._draw(cc.da_max_low, cc.da_max_high, ids.numel(), u[:, 3:])
+        self.depth_noise.reseed(ids, streams.episode_keys(key, ep, "depth") >> 1)
+        if not getattr(self.locomotion, "episode_keyed", False):
+            return None
+        return streams.episode_keys(key, ep, "locomotion")
 
     # ------------------------------------------------------------------ step
     def step(self, action: torch.Tensor) -> StepResult:

@@ -123,9 +123,16 @@ def collision(ctx: RewardContext, cfg: RewardConfig) -> torch.Tensor:
     return ctx.collided.float()
 
 
+#: The overspeed term reads ``|a_raw_i|`` clipped at this many ``a_max_i`` (flat beyond), so
+#: any finite action gives at most ``sum_i ((OVERSPEED_CLIP - lambda) a_max_i)^2``.
+OVERSPEED_CLIP = 10.0
+
+
 def command_overspeed(ctx: RewardContext, cfg: RewardConfig) -> torch.Tensor:
-    """``sum_i max(|a_raw_i| - lambda a_max_i, 0)^2`` on the raw action -> (N,)."""
-    excess = torch.clamp(ctx.raw_action.abs() - cfg.overspeed_lambda * ctx.a_max, min=0.0)
+    """``sum_i max(min(|a_raw_i|, c a_max_i) - lambda a_max_i, 0)^2`` on the raw action,
+    ``c`` = :data:`OVERSPEED_CLIP` (bounded for any finite action) -> (N,)."""
+    speed = torch.minimum(ctx.raw_action.abs(), OVERSPEED_CLIP * ctx.a_max)
+    excess = torch.clamp(speed - cfg.overspeed_lambda * ctx.a_max, min=0.0)
     return (excess**2).sum(dim=-1)
 
 

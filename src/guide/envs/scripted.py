@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from guide.envs.observations import wrap_angle
+from guide.robot.kinematics import invariant_atan2
 
 
 class RouteFollower:
@@ -117,8 +118,8 @@ class RouteFollower:
         c, s = torch.cos(yaw), torch.sin(yaw)
         dx, dy = c * delta[:, 0] + s * delta[:, 1], -s * delta[:, 0] + c * delta[:, 1]
         dist = torch.hypot(dx, dy)
-        bearing = torch.atan2(dy, dx)
-        align = torch.clamp(torch.cos(bearing), min=0.0) ** 4
+        bearing = invariant_atan2(dy, dx)  # per env, whatever N
+        align = torch.clamp(torch.cos(bearing), min=0.0).square().square()
         vx = self.speed * align * torch.clamp(dist / 0.8, max=1.0)
         vy = (0.8 * dy).clamp(-0.3, 0.3) * align
         wz = self.yaw_gain * bearing

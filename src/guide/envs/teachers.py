@@ -22,6 +22,7 @@ import math
 import torch
 
 from guide.envs.observations import wrap_angle
+from guide.robot.kinematics import invariant_atan2
 
 
 class FieldTeacher:
@@ -154,8 +155,8 @@ def pursue(
     c, s = torch.cos(yaw), torch.sin(yaw)
     dx, dy = c * delta[:, 0] + s * delta[:, 1], -s * delta[:, 0] + c * delta[:, 1]
     dist = torch.hypot(dx, dy)
-    bearing = torch.atan2(dy, dx)
-    align = torch.clamp(torch.cos(bearing), min=0.0) ** 4
+    bearing = invariant_atan2(dy, dx)  # per env, whatever N
+    align = torch.clamp(torch.cos(bearing), min=0.0).square().square()
     vx = speed * align * torch.clamp(dist / 0.8, max=1.0)
     vy = (0.8 * dy).clamp(-0.3, 0.3) * align
     wz = yaw_gain * bearing

@@ -29,6 +29,12 @@ import math
 import torch
 
 from guide.contracts import PROPRIO_SLICES
+from guide.envs import streams
+from guide.robot.kinematics import invariant_atan2
+
+POLICY_ROW_MULTIPLE = 64
+""":class:`PolicyController` runs its model on a multiple of this many rows (batch
+independence: a multiple of every CPU's SIMD loop width, and past the small-batch GEMM path)."""
 
 
 def _wrap(a: torch.Tensor) -> torch.Tensor:
@@ -38,12 +44,24 @@ def _wrap(a: torch.Tensor) -> torch.Tensor:
 class PolicyController:
     """A trained :class:`guide.networks.GuideActorCritic` with its recurrent state.
 
+    Batch independence (an env's actions do not depend on ``num_envs``): the model runs on
+    ``num_envs`` rounded up to a multiple of ``row_multiple`` rows (padded with copies of row
+    0), since on a CPU matrix products of a few rows take another kernel (another summation
+    order) and elementwise ops such as ``sigmoid`` or ``atan2`` another routine for the
+    elements past the last full SIMD vector; with ``env`` given, a stochastic policy's action
+    noise is keyed by ``(seed, episode index, step)`` of the env's fixed episodes
+    (:mod:`guide.envs.streams`), not drawn as one ``(N, 3)`` tensor.
+
     Args:
         model: the actor-critic (eval mode).
         num_envs: N.
         device: torch device.
         deterministic: use the mean action.
-        generator: action-noise generator when not deterministic.
+        generator: action-noise generator when not deterministic and ``env`` is None.
+        env: the env in fixed-episode mode (its ``episode_index`` and ``episode_steps`` key the
+            action noise), or None.
+        seed: seed of the keyed action noise.
+        row_multiple: the model's batch is a multiple of this (>= 1; 1: no padding).
     """
 
     def __init__(
@@ -53,22 +71,52 @@ class PolicyController:
         device: torch.device | str,
         deterministic: bool = True,
         generator: torch.Generator | None = None,
+        env=None,
+        seed: int = 0,
+        row_multiple: int = POLICY_ROW_MULTIPLE,
     ) -> None:
+        if row_multiple < 1:
+            raise ValueError(f"row_multiple must be >= 1, got {row_multiple}")
         self.model = model
         self.deterministic = deterministic
         self.generator = generator
-        self.state = model.initial_state(num_envs, device)
+        self.num_envs = int(num_envs)
+        self.pad = -self.num_envs % int(row_multiple)
+        self.env = env
+        self.noise_key = None
+        if env is not None and not deterministic:
+            self.noise_key = streams.seed_key(seed)
+        self.state = model.initial_state(self.num_envs + self.pad, device)
+
+    def _padded(self, x: torch.Tensor, fill: torch.Tensor | None = None) -> torch.Tensor:
+        if not self.pad:
+            return x
+        fill = x[:1].expand(self.pad, *x.shape[1:]) if fill is None else fill
+        return torch.cat([x, fill.to(x.dtype)], dim=0)
 
     def reset(self, done: torch.Tensor) -> None:
+        done = self._padded(done, torch.zeros(self.pad, dtype=done.dtype, device=done.device))
         self.state = self.model.reset_state(self.state, done)
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor]):
+        obs = {k: self._padded(v) for k, v in obs.items()}
+        keyed = self.noise_key is not None
         out = self.model.act(
-            obs, self.state, deterministic=self.deterministic, generator=self.generator
+            obs, self.state, deterministic=self.deterministic or keyed, generator=self.generator
         )
         self.state = out.state
-        return out.action, out.anchors
+        n = self.num_envs
+        action, anchors = out.action[:n], {k: v[:n] for k, v in out.anchors.items()}
+        if keyed:
+            action = action + self.model.log_std.exp() * self._action_noise()
+        return action, anchors
+
+    def _action_noise(self) -> torch.Tensor:
+        """``(N, 3)`` standard normals of each env's (episode, step)."""
+        env = self.env
+        keys = streams.episode_keys(self.noise_key, env.episode_index, "action")
+        return streams.normals(keys, 3, counter=env.episode_steps)
 
 
 class OracleController:
@@ -211,7 +259,7 @@ class ClassicalController:
         gx, gy = goal0[:, 0] - x, goal0[:, 1] - y
         g_b = torch.stack([c * gx + s * gy, -s * gx + c * gy, _wrap(goal0[:, 2] - yaw)], -1)
         dist = torch.linalg.vector_norm(g_b[:, :2], dim=-1)
-        bearing = torch.atan2(g_b[:, 1], g_b[:, 0])
+        bearing = invariant_atan2(g_b[:, 1], g_b[:, 0])  # per env, whatever N
 
         free = self._free_distance(obs["depth"][:, -1])  # (N, C)
         az = self.azimuth

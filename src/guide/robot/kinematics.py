@@ -15,6 +15,8 @@ walking (knee backward, foot below the hip in the rolled leg plane, ``z' < 0``).
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from guide.robot import lite3
@@ -22,6 +24,18 @@ from guide.robot import lite3
 _L1 = lite3.THIGH_LENGTH
 _L2 = lite3.SHANK_LENGTH
 _D = lite3.THIGH_OFFSET_Y
+
+
+def invariant_atan2(y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``atan2(y, x)`` [rad] whose value for an element does not depend on the tensor's size
+    or the element's position (within 1 ulp of ``torch.atan2``; ``atan2(0, 0) = 0``).
+
+    ``torch.atan2`` on a CPU computes the elements of full SIMD vectors with one routine and
+    the remainder with another, so a batch of envs would give an env other angles than the env
+    alone; ``atan`` applies one routine to every element (its remainder is a partial vector).
+    """
+    q = torch.atan(y / x).nan_to_num_(nan=0.0)
+    return q + torch.copysign(torch.signbit(x).to(q.dtype) * math.pi, y)
 
 
 _CACHE: dict[tuple[str, torch.device, torch.dtype], torch.Tensor] = {}
@@ -127,7 +141,7 @@ def leg_ik(foot_b: torch.Tensor, clamp: bool = True) -> torch.Tensor:
     zp = -torch.sqrt(torch.clamp(r2 - d2, min=0.0) if clamp else r2 - d2)
     yp = side * _D
     # (py, pz) = Rx(alpha) (yp, zp): alpha is the signed angle from (yp, zp) to (py, pz)
-    alpha = torch.atan2(yp * pz - zp * py, yp * py + zp * pz)
+    alpha = invariant_atan2(yp * pz - zp * py, yp * py + zp * pz)
     ell2 = px * px + zp * zp
     if clamp:
         lo, hi = (_L2 - _L1) ** 2 * (1 + 1e-9), (_L1 + _L2) ** 2 * (1 - 1e-9)
@@ -141,7 +155,7 @@ def leg_ik(foot_b: torch.Tensor, clamp: bool = True) -> torch.Tensor:
     k1 = _L1 + _L2 * cos_k  # L1 + L2 cos(phi2)
     k2 = -_L2 * torch.sqrt(torch.clamp(1 - cos_k * cos_k, min=0.0))  # L2 sin(phi2), phi2 <= 0
     # phi1 = atan2(-px, -zp) - atan2(k2, k1), as one atan2
-    phi1 = torch.atan2(-px * k1 + zp * k2, -zp * k1 - px * k2)
+    phi1 = invariant_atan2(-px * k1 + zp * k2, -zp * k1 - px * k2)
     q = torch.stack([-alpha, -phi1, -phi2], dim=-1).reshape(*foot_b.shape[:-2], lite3.NUM_JOINTS)
     if clamp:
         lower, upper = joint_limits(foot_b)

@@ -31,7 +31,9 @@ Randomness is a pure function of ``(seed, global env id, episode index, sub-step
 per-episode parameters come from an integer hash, per-sub-step noise is read from a seeded
 Gaussian table along a per-env, per-episode (offset, odd stride) walk. So a batch of envs gives
 exactly what each env gives alone (``env_id_offset`` names the envs of a shard), with no global
-RNG and no per-env Python loop.
+RNG and no per-env Python loop. ``reset(..., episode_keys=...)`` replaces the (env id, episode
+count) part by a key of the caller's (the env's fixed-episode mode keys it by the episode, so an
+episode draws the same whichever env slot plays it).
 """
 
 from __future__ import annotations
@@ -102,7 +104,8 @@ def _lowpass_matrix(rho: float, k: int, device: torch.device) -> tuple[torch.Ten
 
 
 class SurrogateLocomotion:
-    """Batched surrogate locomotion backend (implements ``LocomotionBackend``).
+    """Batched surrogate locomotion backend (implements ``LocomotionBackend``; its ``reset``
+    also takes ``episode_keys``, declared by :attr:`episode_keyed`).
 
     Args:
         cfg: model parameters (``LocomotionConfig()`` if None).
@@ -113,6 +116,9 @@ class SurrogateLocomotion:
         env_id_offset: global id of env 0 (a shard of a larger batch draws the same randomness
             as the corresponding envs of the whole batch).
     """
+
+    episode_keyed: bool = True
+    """``reset`` takes ``episode_keys``: the randomness of an episode can be keyed by the caller."""
 
     def __init__(
         self,
@@ -217,11 +223,18 @@ class SurrogateLocomotion:
         key = _mix32((env * 0x27D4EB2F + self._seed_key) & _M32)
         return _mix32(key ^ (self.episode[ids] * 0x165667B1 & _M32))
 
-    def reset(self, env_ids: torch.Tensor, pose_w: torch.Tensor) -> None:
+    def reset(
+        self,
+        env_ids: torch.Tensor,
+        pose_w: torch.Tensor,
+        episode_keys: torch.Tensor | None = None,
+    ) -> None:
         """Place envs standing still at ``pose_w (M, 3) = [x, y, yaw]`` (world; m, rad).
 
         Draws the per-episode randomization (lag, acceleration limits, gains, biases, gait
-        phase, noise stream) of those envs.
+        phase, noise stream) of those envs: from ``episode_keys (M,)`` (int64 in [0, 2^32))
+        when given (a pure function of the key: the same for any env slot), else from
+        ``(seed, global env id, the env's episode count)``.
         """
         ids = torch.as_tensor(env_ids, device=self.device).to(torch.long).reshape(-1)
         pose = torch.as_tensor(pose_w, device=self.device, dtype=torch.float32).reshape(-1, 3)
@@ -234,7 +247,14 @@ class SurrogateLocomotion:
         c = self.cfg
         m = ids.shape[0]
         self.episode[ids] += 1
-        u = _hash_uniform(self._episode_key(ids), _NUM_UNIFORMS)
+        if episode_keys is None:
+            key = self._episode_key(ids)
+        else:
+            key = torch.as_tensor(episode_keys, device=self.device).to(torch.int64).reshape(-1)
+            if key.shape != ids.shape:
+                raise ValueError(f"episode_keys must be ({m},), got {tuple(key.shape)}")
+            key = _mix32((key & _M32) ^ self._seed_key)
+        u = _hash_uniform(key, _NUM_UNIFORMS)
 
         def between(r: tuple[float, float], x: torch.Tensor) -> torch.Tensor:
             return r[0] + (r[1] - r[0]) * x
@@ -250,7 +270,7 @@ class SurrogateLocomotion:
         self.noise_stride[ids] = 2 * (u[:, _U_STRIDE] * (_NOISE_ROWS // 2)).to(torch.int64) + 1
         zeros3 = torch.zeros(m, 3, device=self.device)
         self.xy[ids] = pose[:, :2]
-        self.yaw[ids] = torch.atan2(torch.sin(pose[:, 2]), torch.cos(pose[:, 2]))
+        self.yaw[ids] = _wrap(pose[:, 2])
         self.v_lag[ids] = zeros3
         self.ou[ids] = zeros3
         self.tilt[ids] = 0.0
@@ -312,7 +332,9 @@ class SurrogateLocomotion:
         j = self._steps_k[None, :k, None]  # (1, k, 1)
         limited = mag[:, None] - j * step[:, None]
         knee = mag[:, None] - n_lim * step[:, None]
-        decayed = knee * a[:, None] ** torch.clamp(j - n_lim, min=0.0)
+        # a^e as exp(e log a): torch.pow on a CPU takes another routine for the elements
+        # past the last full SIMD vector (an env's result would depend on N)
+        decayed = knee * torch.exp(torch.log(a[:, None]) * torch.clamp(j - n_lim, min=0.0))
         err = sgn[:, None] * torch.where(j <= n_lim, limited, decayed)
         return target[:, None] - err
 
@@ -740,7 +762,7 @@ class SurrogateLocomotion:
     ) -> None:
         """The state at the end of the step (last sub-step of every trajectory)."""
         self.xy = m.xy[:, -1].contiguous()
-        self.yaw = torch.atan2(torch.sin(m.yaw[:, -1]), torch.cos(m.yaw[:, -1]))
+        self.yaw = _wrap(m.yaw[:, -1])
         self.v_lag = m.v_lag[:, -1].contiguous()
         self.ou = m.ou_traj[:, -1].contiguous()
         self.tilt = tilt[:, -1].contiguous()
@@ -808,6 +830,11 @@ def _candidates(dev: torch.device) -> _Candidates:
         rot=torch.tensor([0 if r else 1 for r in _CAND_ROT], device=dev),
         rot_keep=torch.tensor(_CAND_ROT, device=dev, dtype=torch.float32),
     )
+
+
+def _wrap(a: torch.Tensor) -> torch.Tensor:
+    """Angles ``a`` wrapped to [-pi, pi] [rad] (the same value for any batch size)."""
+    return kinematics.invariant_atan2(torch.sin(a), torch.cos(a))
 
 
 def _vel_w_of(twist: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:

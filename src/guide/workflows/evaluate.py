@@ -43,7 +43,10 @@ def controller_factory(
 
     def factory(env):
         gen = None if deterministic else torch.Generator(device=env.device).manual_seed(seed)
-        policy = PolicyController(model, env.num_envs, env.device, deterministic, gen)
+        # env=: a stochastic policy's noise keyed by episode and step (not by env slot)
+        policy = PolicyController(
+            model, env.num_envs, env.device, deterministic, gen, env=env, seed=seed
+        )
         return policy if driver is None else DrivenEstimator(policy, driver(env))
 
     row = f"GUIDE ({train_cfg.variant})"
