@@ -144,7 +144,8 @@ def test_goal0_constant_while_goal_b_changes():
     maps = obs["critic_maps"][0]
     torch.testing.assert_close(maps[0], env.world.critic_maps[env.tile[0]])
     # explored: 1 m around every visited point (0.2 m cells): around the spawn and the base now
-    assert float(maps[1, 30, 15]) == 1.0 and float(maps[1, 30, 9]) == 0.0
+    # (cell 8, 1.6-1.8 m: the base may step back a few mm from x = 3 m while it speeds up)
+    assert float(maps[1, 30, 15]) == 1.0 and float(maps[1, 30, 8]) == 0.0
     assert float(maps[1, 30, 20]) == 1.0 and float(maps[1, 30, 45]) == 0.0
 
 
@@ -271,6 +272,18 @@ def test_bad_config_and_episode_errors():
         EpisodeSpec("lava", 0.0, 0, (1.0, 1.0, 0.0), (2.0, 2.0, 0.0))
     with pytest.raises(ValueError, match="obstacle"):
         make_env("smoke", num_envs=1, episodes=[empty_episode((0.02, 6.0, 0.0), (5.0, 5.0, 0.0))])
+
+
+@pytest.mark.parametrize("seed", [-1, 2**63, 2**70, 1.5, True, "0"])
+def test_seed_outside_its_range_is_rejected_naming_it(seed):
+    with pytest.raises(ValueError, match=r"seed must be an integer in \[0, 2\*\*63\), got"):
+        make_env("smoke", num_envs=1, seed=seed)
+
+
+def test_largest_seed_builds_an_env():
+    env = make_env("smoke", num_envs=1, seed=2**63 - 1)
+    obs, *_ = env.step(torch.zeros(1, 3))
+    assert all(torch.isfinite(v).all() for v in obs.values())
 
 
 def test_fixed_episodes_run_in_order_then_idle():
