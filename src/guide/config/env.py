@@ -48,7 +48,8 @@ class RewardConfig:
     collision: float = -50.0
     """Weight of ``I_coll`` (the body touched an obstacle this step) (dense) [per step]."""
     command_overspeed: float = -2.5
-    """Weight of ``sum_i max(|a_raw_i| - lambda a_max_i, 0)^2`` on the RAW action [s^2/m^2]."""
+    """Weight of ``sum_i max(|a_raw_i| - lambda a_max_i, 0)^2`` on the RAW action [s^2/m^2]
+    (``|a_raw_i|`` read clipped at 10 ``a_max_i``, so the term is bounded for any action)."""
     command_rate: float = -0.05
     """Weight of ``||a_t - a_{t-1}||^2`` on the filtered command [per (m/s)^2]."""
     joint_acceleration: float = -2.5e-7
