@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/run_all.py            # full: N = 64, 256, 1024
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/run_all.py --quick    # ~2 min on 2 quiet cores
-    .venv/bin/python benchmarks/run_all.py --device cuda --sizes 256,1024,2048
+    .venv/bin/python benchmarks/run_all.py --device cuda --sizes 256 1024 2048
 
 Every option is ``guide bench``'s (see ``guide bench --help``). Without ``--json`` the result
 goes to ``benchmarks/results/<UTC date>[-quick][-cuda].json``. A part's breakdown is its

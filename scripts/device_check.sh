@@ -38,9 +38,9 @@ PY="${PYTHON:-python3}"
 : > "$LOG"
 
 if [ "$QUICK" = 1 ]; then
-  SIZES=16,32; TRAIN_S=20; PRESET_TRAIN=smoke; BENCH_PRESET=smoke; REPEATS=1
+  SIZES="16 32"; TRAIN_S=20; PRESET_TRAIN=smoke; BENCH_PRESET=smoke; REPEATS=1
 else
-  SIZES=1024,2048,4096; TRAIN_S=240; PRESET_TRAIN=paper; BENCH_PRESET=paper; REPEATS=3
+  SIZES="1024 2048 4096"; TRAIN_S=240; PRESET_TRAIN=paper; BENCH_PRESET=paper; REPEATS=3
 fi
 STEPS_JSON="$OUT_DIR/steps.jsonl"
 : > "$STEPS_JSON"
@@ -109,8 +109,8 @@ step install install
 step tests "$PY" -m pytest -q -p no:cacheprovider -m cuda tests/test_device.py
 step matmul matmul_rates
 step bench "$PY" -m guide.cli.main bench --device "$DEVICE" --preset "$BENCH_PRESET" \
-  --sizes "$SIZES" --train-sizes "$SIZES" --actor-batches 1,2048 --repeats "$REPEATS" \
-  --only env_steps_per_s,depth_rays_per_s,update_samples_per_s,update_mfu,train_samples_per_s,iteration_s,peak_memory_mb,matmul_gflops \
+  --sizes $SIZES --train-sizes $SIZES --actor-batches 1 2048 --repeats "$REPEATS" \
+  --only env_steps_per_s depth_rays_per_s update_samples_per_s update_mfu train_samples_per_s iteration_s peak_memory_mb matmul_gflops \
   --json "$OUT_DIR/bench.json"
 step train train_run
 

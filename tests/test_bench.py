@@ -140,7 +140,7 @@ def test_cli_only_subset_writes_json(tmp_path, capsys):
     from guide.cli.bench import main
 
     out = tmp_path / "b.json"
-    argv = ["--only", "env_steps_per_s,locomotion_substeps_per_s", "--sizes", "4",
+    argv = ["--only", "env_steps_per_s", "locomotion_substeps_per_s", "--sizes", "4",
             "--preset", "smoke", "--repeats", "1", "--threads", "1", "--json", str(out)]  # fmt: skip
     assert main(argv) == 0
     res = load_results(out)
@@ -152,8 +152,10 @@ def test_cli_only_subset_writes_json(tmp_path, capsys):
 def test_cli_rejects_bad_sizes():
     from guide.cli.bench import main
 
-    with pytest.raises(SystemExit):
-        main(["--sizes", "64,-1"])
+    with pytest.raises(ConfigError, match=r"sizes must be positive ints, got \(64, -1\)"):
+        main(["--sizes", "64", "-1"])
+    with pytest.raises(SystemExit):  # tyro: lists are separate words, exit 2
+        main(["--sizes", "64,256"])
 
 
 def test_time_call_median_on_a_fake_clock(monkeypatch):

@@ -378,7 +378,8 @@ def test_play_cli_writes_png(tmp_path):
     assert main(["--steps", "15", "--png", str(out), "--kind", "empty", "--preset", "smoke",
                  "--min-dist", "2", "--max-dist", "4"]) == 0  # fmt: skip
     assert out.stat().st_size > 10_000
-    assert main(["--steps", "0", "--png", str(out)]) == 2
+    with pytest.raises(ConfigError, match="--steps must be >= 1, got 0"):
+        main(["--steps", "0", "--png", str(out)])
 
 
 def test_mujoco_backend_runs_the_same_env():

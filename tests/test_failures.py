@@ -19,7 +19,7 @@ from guide.rl.checkpoint import FORMAT_VERSION, CheckpointError, atomic_save, lo
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "cpu-full.pt"
 ORACLE = ["eval", "--baseline", "oracle", "--setting", "maze-easy", "--layouts", "1",
-          "--episodes", "1", "--num-envs", "1", "--no-deployment"]  # fmt: skip
+          "--episodes", "1", "--num-envs", "1", "--no-deployment-mode"]  # fmt: skip
 NO_CUDA = "CUDA requested (--device cuda) but torch.cuda.is_available() is False"
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from guide.cli import gait
+from guide.config.base import ConfigError
 
 
 def test_simulate_gait_shapes_and_trot(tmp_path):
@@ -27,5 +28,5 @@ def test_gait_cli_writes_png(tmp_path):
     out = tmp_path / "gait.png"
     assert gait.main(["--out", str(out), "--seconds", "1", "--vx", "0.6", "--wz", "0.3"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    with pytest.raises(SystemExit, match="outside the Lite3 range"):
+    with pytest.raises(ConfigError, match="--vx 3.0 is outside the Lite3 range"):
         gait.main(["--out", str(out), "--vx", "3.0"])

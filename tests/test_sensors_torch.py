@@ -108,7 +108,7 @@ def test_guide_runs_without_warp_or_mujoco(tmp_path):
                      "--env.depth-backend", "torch", "--runner.no-progress"]) == 0
         from guide.cli.eval import main as ev
         assert ev(["--baseline", "oracle", "--setting", "maze-easy", "--layouts", "1",
-                   "--episodes", "2", "--no-deployment"]) == 0
+                   "--episodes", "2", "--no-deployment-mode"]) == 0
         assert "warp" not in [m for m in sys.modules if sys.modules[m] is not None]
         print("OK")
         """

@@ -4,8 +4,13 @@ Examples::
 
     guide eval --checkpoint runs/cpu/last.pt --setting all --json out.json --plots plots/
     guide eval --baseline oracle --setting maze-hard --layouts 10 --episodes 100
-    guide eval --checkpoint models/cpu-full.pt --drive oracle --setting all --no-deployment
+    guide eval --checkpoint models/cpu-full.pt --drive oracle --setting all --no-deployment-mode
     guide eval --checkpoint runs/cpu/last.pt --setting cluttered-easy --backend mujoco
+
+The flags are the fields of :class:`Args` (tyro); those of
+:class:`guide.config.eval.EvalConfig` carry no prefix (``--layouts``, ``--episodes``,
+``--num-envs``, ``--success-heading``, ``--no-deterministic`` = sampled actions,
+``--no-deployment-mode`` = skip the FD pass, ``--no-depth-noise``, ...).
 
 Bad input -- sizes (``--layouts``, ``--episodes``, ``--num-envs`` >= 1, episodes >= layouts),
 the device, the checkpoint, an output (``--json``, ``--markdown``, ``--plots``) that cannot be
@@ -15,61 +20,72 @@ printed before the files are written; a write that fails at the end exits 1.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import sys
 import tempfile
 from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
 
 from guide.cli.errors import one_line
-from guide.config.base import ConfigError, require_device
+from guide.config.base import ConfigError, require_device, to_dict
 from guide.config.eval import SETTINGS, EvalConfig
 
+Baseline = Literal["oracle", "classical", "explorer"]
+Setting = Literal[(*SETTINGS, "all")]  # type: ignore[valid-type]
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="guide eval", description=__doc__.split("\n\n")[0])
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--checkpoint", help="checkpoint of a training run (e.g. runs/<run>/last.pt)")
-    src.add_argument(
-        "--baseline", choices=("oracle", "classical", "explorer"), help="a non-learned baseline"
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """Benchmark a checkpoint or a baseline on the paper's settings."""
+
+    checkpoint: str | None = None
+    """Checkpoint of a training run (e.g. runs/<run>/last.pt); give it or --baseline."""
+    baseline: Baseline | None = None
+    """A non-learned baseline instead of a checkpoint."""
+    drive: Baseline | None = None
+    """With --checkpoint: this baseline drives and the checkpoint only estimates its anchors
+    (the estimator's MTE along the baseline's trajectories)."""
+    setting: Setting = "all"
+    """Benchmark setting, or all four."""
+    eval: Annotated[EvalConfig, tyro.conf.arg(name="")] = dataclasses.field(
+        default_factory=EvalConfig
     )
-    p.add_argument(
-        "--drive",
-        choices=("oracle", "classical", "explorer"),
-        help="with --checkpoint: this baseline drives and the checkpoint only estimates its "
-        "anchors (the estimator's MTE along the baseline's trajectories)",
-    )
-    p.add_argument("--setting", default="all", choices=(*SETTINGS, "all"))
-    d = EvalConfig()
-    p.add_argument("--layouts", type=int, default=d.layouts, help="layouts per setting")
-    p.add_argument("--episodes", type=int, default=d.episodes, help="episodes per setting")
-    p.add_argument("--seed", type=int, default=d.seed, help="evaluation seed (layouts, pairs)")
-    p.add_argument("--num-envs", type=int, default=d.num_envs, help="episodes run in parallel")
-    p.add_argument(
-        "--success-heading",
-        type=float,
-        default=d.success_heading,
-        help="yaw error allowed at success [rad]; default pi = any (the paper's SR)",
-    )
-    p.add_argument(
-        "--success-hold-s",
-        type=float,
-        default=d.success_hold_s,
-        help="time to hold success [s]; default 0 = first arrival (0.5 with --success-heading "
-        "0.5 = the training criterion)",
-    )
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--json", help="write metrics as JSON")
-    p.add_argument("--markdown", help="write the tables as markdown")
-    p.add_argument("--plots", help="folder for trajectory plots and an episode animation")
-    p.add_argument("--samples", type=int, default=8, help="episodes per trajectory plot")
-    p.add_argument(
-        "--stochastic", action="store_true", help="sample actions (default: --deterministic)"
-    )
-    p.add_argument("--deterministic", action="store_true", help="mean actions (the default)")
-    p.add_argument("--no-deployment", action="store_true", help="skip the FD (halt-rule) pass")
-    p.add_argument("--no-noise", action="store_true", help="turn the depth noise off")
-    p.add_argument("--backend", choices=("surrogate", "mujoco"), help="locomotion backend")
-    return p
+    """How the benchmark is sized and scored (its flags without a prefix: --layouts,
+    --episodes, --num-envs, --no-deterministic, --no-deployment-mode, --no-depth-noise, ...)."""
+    device: str = "cpu"
+    """Torch device: cpu, cuda, cuda:N, mps."""
+    json: str | None = None
+    """Write the metrics as JSON to this file."""
+    markdown: str | None = None
+    """Write the tables as markdown to this file."""
+    plots: str | None = None
+    """Folder for trajectory plots and an episode animation."""
+    samples: int = 8
+    """Episodes per trajectory plot [count, >= 0]."""
+    backend: Literal["surrogate", "mujoco"] | None = None
+    """Locomotion backend; None: the env config's."""
+
+    def check(self) -> None:
+        """Raise ConfigError for a bad value or combination (run after tyro, whose own
+        rendering of a ``__post_init__`` error would not be the one-line message)."""
+        if (self.checkpoint is None) == (self.baseline is None):
+            raise ConfigError(
+                "give exactly one of --checkpoint CKPT or --baseline {oracle,classical,explorer}"
+            )
+        if self.drive is not None and self.checkpoint is None:
+            raise ConfigError("--drive needs --checkpoint")
+        if self.samples < 0:
+            raise ConfigError(f"--samples must be >= 0, got {self.samples}")
+
+
+def parse(argv: list[str] | None = None) -> Args:
+    """``guide eval``'s arguments; tyro exits 2 on a malformed command line (0 on --help), a
+    bad combination or size raises ConfigError."""
+    args = tyro.cli(Args, args=argv, prog="guide eval")
+    args.check()
+    return args
 
 
 def check_output_file(path: str, option: str) -> None:
@@ -99,7 +115,7 @@ def check_output_dir(path: str, option: str) -> None:
         raise ConfigError(f"{option} {path}: cannot write there ({err.strerror or err})") from err
 
 
-def check_outputs(args: argparse.Namespace) -> None:
+def check_outputs(args: Args) -> None:
     """Every output of the command is writable: checked before the first episode."""
     for option in ("json", "markdown"):
         if getattr(args, option):
@@ -112,32 +128,14 @@ def main(argv: list[str] | None = None) -> int:
     """Run ``guide eval``. Exit codes (``guide.cli.errors``): 0 done; 2 bad input (options,
     sizes, checkpoint, device, an output that cannot be written), all checked before the
     first episode; 1 writing the results failed at the end (the tables are printed first)."""
-    args = build_parser().parse_args(argv)
-    if args.drive and not args.checkpoint:
-        print("guide eval: --drive needs --checkpoint", file=sys.stderr)
-        return 2
-    if args.stochastic and args.deterministic:
-        print("guide eval: --stochastic and --deterministic exclude each other", file=sys.stderr)
-        return 2
-    if args.samples < 0:
-        raise ConfigError(f"--samples must be >= 0, got {args.samples}")
+    args = parse(argv)
+    cfg = args.eval
     require_device(args.device)
     from tqdm import tqdm
 
     from guide.eval.report import resolve_settings, run_benchmark, write_results
     from guide.workflows.evaluate import controller_factory
 
-    cfg = EvalConfig(
-        layouts=args.layouts,
-        episodes=args.episodes,
-        seed=args.seed,
-        num_envs=args.num_envs,
-        deterministic=not args.stochastic,
-        deployment_mode=not args.no_deployment,
-        depth_noise=not args.no_noise,
-        success_heading=args.success_heading,
-        success_hold_s=args.success_hold_s,
-    )
     try:
         settings = resolve_settings(args.setting)
         factory, env_cfg, row = controller_factory(
@@ -172,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(write_results({row: results}))  # the tables first: a failed write loses nothing
     try:
-        write_results({row: results}, args.json, args.markdown, extra={"eval": vars(args)})
+        write_results({row: results}, args.json, args.markdown, extra={"eval": to_dict(args)})
     except OSError as err:
         print(f"guide eval: writing the results failed: {err}", file=sys.stderr)
         return 1

@@ -8,39 +8,46 @@ embedded, onnxruntime-vs-torch self-check) and prints a one-line summary. Run th
 ``--out`` is a ``.onnx`` file, or a directory (an existing one, or a path ending in ``/``) that
 receives ``<checkpoint stem>.onnx``. The checkpoint itself, or any existing file that is not an
 ONNX model, is refused (nothing is written); an existing ``.onnx`` export is replaced.
+
+The flags are the fields of :class:`Args` (tyro); those of
+:class:`guide.config.deploy.ExportConfig` carry no prefix: ``--opset`` (>= 17),
+``--parity-tolerance`` (the self-check's largest ``|onnxruntime - torch|``), ``--parity-steps``,
+``--parity-seed``.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import logging
 import os
 from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from guide.config.deploy import ExportConfig
 
 log = logging.getLogger(__name__)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="guide export",
-        description="Export a trained GUIDE actor to ONNX with embedded metadata.",
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """Export a trained GUIDE actor to ONNX with embedded metadata."""
+
+    checkpoint: Path
+    """Checkpoint file from guide train."""
+    out: str
+    """Output .onnx file, or a directory (existing, or ending in /) for <checkpoint stem>.onnx."""
+    export: Annotated[ExportConfig, tyro.conf.arg(name="")] = dataclasses.field(
+        default_factory=ExportConfig
     )
-    p.add_argument(
-        "--checkpoint", required=True, type=Path, help="checkpoint file from guide train"
-    )
-    p.add_argument(
-        "--out",
-        required=True,
-        help="output .onnx file, or a directory (existing, or ending in /) for <stem>.onnx",
-    )
-    p.add_argument("--opset", type=int, default=17, help="ONNX opset (>= 17, default 17)")
-    p.add_argument(
-        "--tolerance",
-        type=float,
-        default=1e-5,
-        help="max |onnxruntime - torch| allowed by the export self-check (default 1e-5)",
-    )
-    return p
+    """How the graph is written and checked (flags without a prefix: --opset,
+    --parity-tolerance, --parity-steps, --parity-seed)."""
+
+
+def parse(argv: list[str] | None = None) -> Args:
+    """``guide export``'s arguments; tyro exits 2 on a malformed command line (0 on --help)."""
+    return tyro.cli(Args, args=argv, prog="guide export")
 
 
 def resolve_out(out: str, checkpoint: Path) -> Path:
@@ -67,18 +74,16 @@ def resolve_out(out: str, checkpoint: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run ``guide export``; returns the exit status."""
+    args = parse(argv)
     if not args.checkpoint.is_file():
         raise SystemExit(f"guide export: no checkpoint at {args.checkpoint}")
     out = resolve_out(args.out, args.checkpoint)
-    from guide.config.deploy import ExportConfig
     from guide.deploy.export import export_onnx
     from guide.workflows.factory import load_policy
 
     model, cfg = load_policy(args.checkpoint, "cpu")
-    meta = export_onnx(
-        model, cfg, out, ExportConfig(opset=args.opset, parity_tolerance=args.tolerance)
-    )
+    meta = export_onnx(model, cfg, out, args.export)
     size_kb = out.stat().st_size / 1024
     print(
         f"wrote {out} ({size_kb:.0f} KiB): variant {meta['variant']}, "

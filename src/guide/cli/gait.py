@@ -6,17 +6,19 @@ The robot stands for ``--stand`` seconds, then walks under the constant command.
 the HipY and knee angles of every leg (measured, with encoder noise), the contact schedule as a
 gait diagram (a trot: diagonal pairs FL+HR / FR+HL alternate), and the measured body velocity
 against the command. It is for eyeballing the gait; ``--noiseless`` drops every sensor noise and
-randomization.
+randomization. The flags are the fields of :class:`Args` (tyro, ``guide gait --help``).
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import logging
 
 import numpy as np
 import torch
+import tyro
 
+from guide.config.base import ConfigError
 from guide.config.robot import LocomotionConfig
 from guide.robot.backend import PROPRIO_SLICES
 from guide.robot.lite3 import COMMAND_LIMITS, LEG_NAMES
@@ -25,17 +27,50 @@ from guide.robot.surrogate import SurrogateLocomotion
 log = logging.getLogger(__name__)
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="guide gait", description=__doc__.splitlines()[0])
-    p.add_argument("--out", required=True, help="PNG file to write")
-    p.add_argument("--seconds", type=float, default=4.0, help="walking time [s] (after --stand)")
-    p.add_argument("--stand", type=float, default=0.5, help="standing time first [s]")
-    p.add_argument("--vx", type=float, default=0.8, help="forward command [m/s]")
-    p.add_argument("--vy", type=float, default=0.0, help="lateral command [m/s]")
-    p.add_argument("--wz", type=float, default=0.0, help="yaw-rate command [rad/s]")
-    p.add_argument("--seed", type=int, default=0, help="seed of the surrogate's randomization")
-    p.add_argument("--noiseless", action="store_true", help="no sensor noise / randomization")
-    return p
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """Walk the Lite3 surrogate and plot joint angles, contacts and base velocity."""
+
+    out: str
+    """PNG file to write."""
+    seconds: float = 4.0
+    """Walking time after --stand [s, > 0]."""
+    stand: float = 0.5
+    """Standing time first [s, >= 0]."""
+    vx: float = 0.8
+    """Forward command [m/s]."""
+    vy: float = 0.0
+    """Lateral command [m/s]."""
+    wz: float = 0.0
+    """Yaw-rate command [rad/s]."""
+    seed: int = 0
+    """Seed of the surrogate's randomization."""
+    noiseless: bool = False
+    """No sensor noise and no randomization."""
+
+    def check(self) -> None:
+        """Raise ConfigError for a bad value or combination (run after tyro, whose own
+        rendering of a ``__post_init__`` error would not be the one-line message)."""
+        for value, limit, name in zip(self.command, COMMAND_LIMITS, ("vx", "vy", "wz")):
+            if abs(value) > limit:
+                raise ConfigError(f"--{name} {value} is outside the Lite3 range +-{limit}")
+        if not self.seconds > 0 or not self.stand >= 0:
+            raise ConfigError(
+                f"--seconds must be > 0 and --stand >= 0 [s], got {self.seconds}, {self.stand}"
+            )
+
+    @property
+    def command(self) -> tuple[float, float, float]:
+        """``(vx, vy, wz)`` [m/s, m/s, rad/s]."""
+        return (self.vx, self.vy, self.wz)
+
+
+def parse(argv: list[str] | None = None) -> Args:
+    """``guide gait``'s arguments; tyro exits 2 on a malformed command line (0 on --help), a
+    command outside the Lite3 range raises ConfigError."""
+    args = tyro.cli(Args, args=argv, prog="guide gait")
+    args.check()
+    return args
 
 
 def simulate_gait(
@@ -122,13 +157,10 @@ def save_gait_png(data: dict[str, np.ndarray], path: str, title: str = "") -> No
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    cmd = (args.vx, args.vy, args.wz)
-    for value, limit, name in zip(cmd, COMMAND_LIMITS, ("vx", "vy", "wz")):
-        if abs(value) > limit:
-            raise SystemExit(f"guide gait: --{name} {value} is outside the Lite3 range +-{limit}")
+    """Run ``guide gait``; returns the exit status."""
+    args = parse(argv)
     cfg = LocomotionConfig().noiseless() if args.noiseless else LocomotionConfig()
-    data = simulate_gait(args.seconds, cmd, args.stand, args.seed, cfg)
+    data = simulate_gait(args.seconds, args.command, args.stand, args.seed, cfg)
     title = f"Lite3 surrogate trot, cmd vx {args.vx:g} vy {args.vy:g} wz {args.wz:g}"
     save_gait_png(data, args.out, title)
     walking = data["t"] > args.stand + 1.0

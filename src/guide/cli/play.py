@@ -6,40 +6,72 @@
 The policy is the scripted route follower (an oracle that sees the map and its pose; default),
 random twists, or a trained checkpoint (``guide.workflows.factory.load_policy``). The PNG shows the
 occupancy, the trajectory coloured by time, spawn and goal, and eight depth frames along the way.
+The flags are the fields of :class:`Args` (tyro, ``guide play --help``).
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import logging
 import sys
+from typing import Literal
 
 import numpy as np
 import torch
+import tyro
 
-from guide.config.base import require_device
+from guide.config.base import ConfigError, require_device
 
 log = logging.getLogger(__name__)
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="guide play", description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=300, help="policy steps (0.1 s each)")
-    p.add_argument("--png", default="play.png", help="output figure")
-    p.add_argument("--policy", choices=("route", "random", "checkpoint"), default="route")
-    p.add_argument("--checkpoint", default=None, help="checkpoint for --policy checkpoint")
-    p.add_argument("--kind", choices=("maze", "cluttered", "empty"), default="maze")
-    p.add_argument("--level", type=float, default=0.3, help="layout difficulty in [0, 1]")
-    p.add_argument("--layout-seed", type=int, default=0, help="layout seed")
-    p.add_argument("--seed", type=int, default=0, help="episode (spawn/goal) and env seed")
-    p.add_argument("--min-dist", type=float, default=4.0, help="min geodesic distance [m]")
-    p.add_argument("--max-dist", type=float, default=9.0, help="max geodesic distance [m]")
-    p.add_argument("--preset", default="default", help="env preset (ENV_PRESETS)")
-    p.add_argument("--device", default="cpu")
-    return p
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """Roll out one episode and plot it over the layout with the depth frames."""
+
+    steps: int = 300
+    """Policy steps (0.1 s each) [count, >= 1]."""
+    png: str = "play.png"
+    """Output figure."""
+    policy: Literal["route", "random", "checkpoint"] = "route"
+    """Who drives: the scripted route follower, random twists, or --checkpoint."""
+    checkpoint: str | None = None
+    """Checkpoint for --policy checkpoint."""
+    kind: Literal["maze", "cluttered", "empty"] = "maze"
+    """Layout family."""
+    level: float = 0.3
+    """Layout difficulty in [0, 1]."""
+    layout_seed: int = 0
+    """Layout seed."""
+    seed: int = 0
+    """Episode (spawn / goal) and env seed."""
+    min_dist: float = 4.0
+    """Smallest spawn-goal geodesic distance [m]."""
+    max_dist: float = 9.0
+    """Largest spawn-goal geodesic distance [m]."""
+    preset: str = "default"
+    """Env preset (``guide.config.env.ENV_PRESETS``); a checkpoint brings its own env."""
+    device: str = "cpu"
+    """Torch device: cpu, cuda, cuda:N, mps."""
+
+    def check(self) -> None:
+        """Raise ConfigError for a bad value or combination (run after tyro, whose own
+        rendering of a ``__post_init__`` error would not be the one-line message)."""
+        if self.steps < 1:
+            raise ConfigError(f"--steps must be >= 1, got {self.steps}")
+        if self.policy == "checkpoint" and not self.checkpoint:
+            raise ConfigError("--policy checkpoint needs --checkpoint CKPT")
 
 
-def rollout(args: argparse.Namespace) -> dict:
+def parse(argv: list[str] | None = None) -> Args:
+    """``guide play``'s arguments; tyro exits 2 on a malformed command line (0 on --help), a
+    bad value raises ConfigError."""
+    args = tyro.cli(Args, args=argv, prog="guide play")
+    args.check()
+    return args
+
+
+def rollout(args: Args) -> dict:
     """Run the episode; returns the trajectory, depth frames and summary."""
     from guide.envs import make_env, sample_episodes
     from guide.envs.scripted import RouteFollower, random_actions
@@ -51,8 +83,6 @@ def rollout(args: argparse.Namespace) -> dict:
     state = None
     env_cfg = args.preset
     if args.policy == "checkpoint":
-        if not args.checkpoint:
-            raise ValueError("--policy checkpoint needs --checkpoint CKPT")
         from guide.workflows.factory import load_policy
 
         policy, train_cfg = load_policy(args.checkpoint, args.device)
@@ -154,10 +184,7 @@ def save_png(res: dict, path: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``guide play``; returns the exit status."""
-    args = _parser().parse_args(argv)
-    if args.steps < 1:
-        print(f"guide play: --steps must be >= 1, got {args.steps}", file=sys.stderr)
-        return 2
+    args = parse(argv)
     require_device(args.device)
     try:
         res = rollout(args)

@@ -3,32 +3,53 @@
     guide terrain --kind maze --level 1 --seed 3 --png out.png [--depth-png depth.png]
 
 The PNG shows the occupancy, a sampled spawn / goal pair and the geodesic path between them;
-``--depth-png`` renders the depth pipeline seen from the spawn, facing along the path.
+``--depth-png`` renders the depth pipeline seen from the spawn, facing along the path. The
+flags are the fields of :class:`Args` (tyro); ``--terrain.<field>`` sets any field of
+:class:`guide.config.terrain.TerrainConfig`.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import logging
+from typing import Literal
 
 import numpy as np
+import tyro
 
+from guide.config.terrain import TerrainConfig
 from guide.terrain import KINDS, Layout, generate_layout
 
 log = logging.getLogger(__name__)
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="guide terrain", description=__doc__.splitlines()[0])
-    p.add_argument("--kind", choices=KINDS, required=True, help="layout family")
-    p.add_argument("--level", type=float, required=True, help="difficulty in [0, 1]")
-    p.add_argument("--seed", type=int, default=0, help="layout seed (non-negative)")
-    p.add_argument("--png", default=None, help="write occupancy + spawn/goal + path here")
-    p.add_argument("--depth-png", default=None, help="write the depth pipeline from the spawn")
-    p.add_argument("--min-dist", type=float, default=5.0, help="min spawn-goal geodesic [m]")
-    p.add_argument("--max-dist", type=float, default=12.0, help="max spawn-goal geodesic [m]")
-    p.add_argument("--episode-seed", type=int, default=0, help="seed of the spawn/goal draw")
-    return p
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """Generate one maze / cluttered layout, print its summary, render PNGs."""
+
+    kind: Literal[KINDS]  # type: ignore[valid-type]
+    """Layout family."""
+    level: float
+    """Difficulty in [0, 1]."""
+    seed: int = 0
+    """Layout seed (non-negative)."""
+    png: str | None = None
+    """Write the occupancy, a spawn / goal pair and the geodesic path here."""
+    depth_png: str | None = None
+    """Write the depth pipeline seen from the spawn here."""
+    min_dist: float = 5.0
+    """Smallest spawn-goal geodesic distance [m]."""
+    max_dist: float = 12.0
+    """Largest spawn-goal geodesic distance [m]."""
+    episode_seed: int = 0
+    """Seed of the spawn / goal draw."""
+    terrain: TerrainConfig = dataclasses.field(default_factory=TerrainConfig)
+    """Tile geometry and generation (``--terrain.maze-cells-hard 6``, ...)."""
+
+
+def parse(argv: list[str] | None = None) -> Args:
+    """``guide terrain``'s arguments; tyro exits 2 on a malformed command line (0 on --help)."""
+    return tyro.cli(Args, args=argv, prog="guide terrain")
 
 
 def save_layout_png(
@@ -64,9 +85,9 @@ def save_layout_png(
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``guide terrain``; returns the exit status."""
-    args = _parser().parse_args(argv)
+    args = parse(argv)
     try:
-        layout = generate_layout(args.kind, args.level, args.seed)
+        layout = generate_layout(args.kind, args.level, args.seed, args.terrain)
         rng = np.random.default_rng(args.episode_seed)
         sg = layout.sample_spawn_goal(rng, 1, args.min_dist, args.max_dist)
     except ValueError as err:
