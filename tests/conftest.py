@@ -5,7 +5,9 @@
 - :data:`TINY_NETWORK` / fixture ``tiny_network``: the ``small`` network preset's structure at
   small widths, so every model test runs in well under a second;
 - :func:`random_obs` / fixture ``obs_batch``: a standard-normal observation batch of those
-  shapes.
+  shapes;
+- :func:`save_tiny_checkpoint`: an untrained tiny model saved as a training checkpoint (what
+  ``guide export`` / ``load_policy`` read).
 
 Test modules that need them at import time (default arguments, helpers) import them as
 ``from conftest import ...``, as they import ``test_rl_dummies``.
@@ -74,3 +76,29 @@ def tiny_network():
 def obs_batch() -> Callable[..., dict[str, torch.Tensor]]:
     """:func:`random_obs`: ``obs_batch(batch, gen, shapes=OBS_SHAPES)``."""
     return random_obs
+
+
+def save_tiny_checkpoint(path, variant: str = "no-spawn", iteration: int = 3):
+    """Save an untrained :data:`TINY_NETWORK` model of ``variant`` as a training checkpoint at
+    ``path`` (atomic); returns the path."""
+    from guide.config.base import to_dict
+    from guide.config.rl import TrainConfig
+    from guide.networks import GuideActorCritic
+    from guide.rl.checkpoint import FORMAT_VERSION, atomic_save
+
+    cfg = TrainConfig(network=TINY_NETWORK, variant=variant)
+    model = GuideActorCritic(TINY_NETWORK, variant, OBS_SHAPES)
+    payload = {
+        "format_version": FORMAT_VERSION,
+        "iteration": iteration,
+        "model": model.state_dict(),
+        "optimizer": {},
+        "config": to_dict(cfg),
+        "rng": {},
+        "meta": {
+            "obs_shapes": {k: list(v) for k, v in OBS_SHAPES.items()},
+            "value_groups": ["sparse", "dense"],
+        },
+    }
+    atomic_save(payload, path)
+    return path

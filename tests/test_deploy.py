@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import OBS_SHAPES
+from conftest import OBS_SHAPES, save_tiny_checkpoint
 from conftest import TINY_NETWORK as TINY
 from guide.config.base import ConfigError, from_dict
 from guide.config.deploy import ExportConfig, PolicyRunnerConfig
@@ -536,26 +536,9 @@ def test_realsense_guard_without_sdk(monkeypatch):
 def test_guide_export_cli_from_checkpoint(tmp_path, capsys):
     from guide.cli.main import main as guide_main
     from guide.config.base import to_dict
-    from guide.rl.checkpoint import FORMAT_VERSION, atomic_save
 
     cfg = TrainConfig(network=TINY, variant="no-spawn")
-    model = GuideActorCritic(TINY, "no-spawn", OBS_SHAPES)
-    ckpt = tmp_path / "last.pt"
-    atomic_save(
-        {
-            "format_version": FORMAT_VERSION,
-            "iteration": 3,
-            "model": model.state_dict(),
-            "optimizer": {},
-            "config": to_dict(cfg),
-            "rng": {},
-            "meta": {
-                "obs_shapes": {k: list(v) for k, v in OBS_SHAPES.items()},
-                "value_groups": ["sparse", "dense"],
-            },
-        },
-        ckpt,
-    )
+    ckpt = save_tiny_checkpoint(tmp_path / "last.pt", "no-spawn")
     out = tmp_path / "sub" / "policy.onnx"
     assert guide_main(["export", "--checkpoint", str(ckpt), "--out", str(out)]) == 0
     assert "variant no-spawn" in capsys.readouterr().out

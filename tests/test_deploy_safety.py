@@ -13,17 +13,14 @@ import pytest
 import torch
 from onnx import numpy_helper
 
-from conftest import OBS_SHAPES
-from conftest import TINY_NETWORK as TINY
+from conftest import save_tiny_checkpoint
 from guide.cli.export import main as export_main
-from guide.config.base import ConfigError, to_dict
+from guide.config.base import ConfigError
 from guide.config.deploy import ExportConfig, PolicyRunnerConfig
-from guide.config.rl import TrainConfig
 from guide.contracts import PROPRIO_SLICES
 from guide.deploy import metadata as md
 from guide.deploy.export import export_onnx, graph_spec, parity_check
 from guide.deploy.runner import FAULTS, GuidePolicyRunner
-from guide.networks import GuideActorCritic
 from test_deploy import depth_for, frames_for, make_model, train_cfg
 
 QUICK = ExportConfig(parity_steps=2)
@@ -102,25 +99,7 @@ def test_parity_check_is_nan_aware(exported, tmp_path):
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    from guide.rl.checkpoint import FORMAT_VERSION, atomic_save
-
-    cfg = TrainConfig(network=TINY, variant="no-spawn")
-    model = GuideActorCritic(TINY, "no-spawn", OBS_SHAPES)
-    path = tmp_path_factory.mktemp("ckpt") / "last.pt"
-    payload = {
-        "format_version": FORMAT_VERSION,
-        "iteration": 3,
-        "model": model.state_dict(),
-        "optimizer": {},
-        "config": to_dict(cfg),
-        "rng": {},
-        "meta": {
-            "obs_shapes": {k: list(v) for k, v in OBS_SHAPES.items()},
-            "value_groups": ["sparse", "dense"],
-        },
-    }
-    atomic_save(payload, path)
-    return path
+    return save_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "last.pt")
 
 
 def _digest(path) -> str:
