@@ -249,10 +249,15 @@ class LocomotionBackend(Protocol):
     """Sub-step [s] (0.005)."""
     substeps: int
     """Sub-steps per policy step (20)."""
+    episode_keyed: bool
+    """Whether ``reset`` takes ``episode_keys (M,) int64``: each episode's randomness keyed by
+    it (``guide.envs.streams``), so a fixed episode plays the same in any env slot and batch;
+    False: the backend's own per-env streams."""
 
-    def reset(self, env_ids: torch.Tensor, pose_w: torch.Tensor) -> None:
+    def reset(self, env_ids: torch.Tensor, pose_w: torch.Tensor, **kw) -> None:
         """Place envs ``env_ids (M,) long`` standing still at ``pose_w (M, 3) = [x, y, yaw]``
-        (world, m and rad) in the default pose and draw their per-episode randomization."""
+        (world, m and rad) in the default pose and draw their per-episode randomization
+        (``episode_keys=`` where ``episode_keyed``)."""
         ...
 
     def step(self, cmd: torch.Tensor, t_ep: torch.Tensor) -> LocomotionStep:

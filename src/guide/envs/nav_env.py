@@ -281,14 +281,14 @@ class NavEnv(EpisodeStateViews):
         in any env slot and batch): the command limits ``a_max`` / ``da_max`` (drawn at every
         episode start, whatever ``resample_on_reset``), the depth noise's seed (its frame
         counter restarts). Returns the locomotion keys ``(M,)``, or None for a backend that does
-        not take them (``episode_keyed`` undeclared: its own per-env streams)."""
+        not take them (``episode_keyed`` False: its own per-env streams)."""
         s, cc, key = self.state, self.cfg.command, self._stream_key
         ep = s.episode_index[ids]
         u = streams.uniforms(streams.episode_keys(key, ep, "command"), 6)
         s.a_max[ids] = self._draw(cc.a_max_low, cc.a_max_high, ids.numel(), u[:, :3])
         s.da_max[ids] = self._draw(cc.da_max_low, cc.da_max_high, ids.numel(), u[:, 3:])
         self.depth_noise.reseed(ids, streams.episode_keys(key, ep, "depth") >> 1)
-        if not getattr(self.locomotion, "episode_keyed", False):
+        if not self.locomotion.episode_keyed:
             return None
         return streams.episode_keys(key, ep, "locomotion")
 

@@ -132,6 +132,10 @@ class MujocoLocomotion:
             ``box_tile (K,)`` become static MuJoCo boxes, one compiled model per tile.
     """
 
+    episode_keyed: bool = False
+    """Its reset noise comes from one generator per backend (fixed episodes are therefore not
+    independent of ``num_envs`` on MuJoCo)."""
+
     def __init__(
         self,
         cfg: MujocoConfig | None,
