@@ -551,8 +551,8 @@ def test_guide_export_cli_from_checkpoint(tmp_path, capsys):
     runner.reset([2.0, 0.0, 0.0])
     runner.push_proprio(frames_for(rng, 1))
     assert runner.step(depth_for(rng, runner.camera)).ok
-    with pytest.raises(SystemExit, match="no checkpoint"):
-        guide_main(["export", "--checkpoint", str(tmp_path / "nope.pt"), "--out", str(out)])
+    assert guide_main(["export", "--checkpoint", str(tmp_path / "nope.pt"), "--out", str(out)]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
 
 
 def test_compose_frame_fills_time_and_executed_command(exported):

@@ -119,7 +119,7 @@ def test_export_cli_never_overwrites_a_checkpoint(checkpoint, tmp_path):
         (disguised, "not an ONNX file"),
     ]
     for out, msg in cases:
-        with pytest.raises(SystemExit, match=msg):
+        with pytest.raises(ConfigError, match=msg):
             export_main(["--checkpoint", str(checkpoint), "--out", str(out)])
     assert _digest(checkpoint) == before and _digest(other) == before
     assert _digest(disguised) == before and not (tmp_path / "new.pt").exists()

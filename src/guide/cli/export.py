@@ -25,6 +25,7 @@ from typing import Annotated
 
 import tyro
 
+from guide.config.base import ConfigError
 from guide.config.deploy import ExportConfig
 
 log = logging.getLogger(__name__)
@@ -51,33 +52,32 @@ def parse(argv: list[str] | None = None) -> Args:
 
 
 def resolve_out(out: str, checkpoint: Path) -> Path:
-    """The file ``--out`` names: ``<out>/<checkpoint stem>.onnx`` for a directory; SystemExit
-    when it is not a ``.onnx`` name, is the checkpoint, or is an existing non-ONNX file."""
+    """The file ``--out`` names: ``<out>/<checkpoint stem>.onnx`` for a directory; ConfigError
+    (exit 2) when it is not a ``.onnx`` name, is the checkpoint, or is an existing non-ONNX
+    file."""
     from guide.deploy.export import ONNX_SUFFIX, check_out_path
 
     path = Path(out)
     if out.endswith(("/", os.sep)) or path.is_dir():
         path = path / f"{checkpoint.stem}{ONNX_SUFFIX}"
     if path.exists() and os.path.samefile(path, checkpoint):
-        raise SystemExit(
-            f"guide export: --out {path} is the input checkpoint; give a new {ONNX_SUFFIX} file"
-        )
+        raise ConfigError(f"--out {path} is the input checkpoint; give a new {ONNX_SUFFIX} file")
     if path.suffix.lower() != ONNX_SUFFIX:
-        raise SystemExit(
-            f"guide export: --out {out} must be a {ONNX_SUFFIX} file or a directory, got "
+        raise ConfigError(
+            f"--out {out} must be a {ONNX_SUFFIX} file or a directory, got "
             f"suffix {path.suffix or '(none)'!r}"
         )
     try:
         return check_out_path(path)
     except (FileExistsError, IsADirectoryError) as err:
-        raise SystemExit(f"guide export: --out: {err}") from err
+        raise ConfigError(f"--out: {err}") from err
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``guide export``; returns the exit status."""
     args = parse(argv)
     if not args.checkpoint.is_file():
-        raise SystemExit(f"guide export: no checkpoint at {args.checkpoint}")
+        raise ConfigError(f"no checkpoint at {args.checkpoint}")
     out = resolve_out(args.out, args.checkpoint)
     from guide.deploy.export import export_onnx
     from guide.workflows.factory import load_policy
