@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from guide import streams
 from guide.config.env import get_env_config
 from guide.config.eval import EvalConfig
-from guide.envs import make_env, sample_episodes, streams
+from guide.envs import make_env, sample_episodes
 from guide.eval.controllers import ClassicalController, OracleController, PolicyController
 from guide.eval.runner import evaluate_setting
 

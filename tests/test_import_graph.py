@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "guide"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("guide", "config", "provenance"),
+    ("guide", "config", "provenance", "streams"),
     ("contracts",),
     ("terrain", "sensors", "robot"),
     ("envs", "networks"),

@@ -251,7 +251,7 @@ class LocomotionBackend(Protocol):
     """Sub-steps per policy step (20)."""
     episode_keyed: bool
     """Whether ``reset`` takes ``episode_keys (M,) int64``: each episode's randomness keyed by
-    it (``guide.envs.streams``), so a fixed episode plays the same in any env slot and batch;
+    it (``guide.streams``), so a fixed episode plays the same in any env slot and batch;
     False: the backend's own per-env streams."""
 
     def reset(self, env_ids: torch.Tensor, pose_w: torch.Tensor, **kw) -> None:

@@ -30,10 +30,10 @@ from typing import Any
 
 import torch
 
+from guide import streams
 from guide.config.env import REWARD_GROUPS, EnvConfig
 from guide.contracts import observation_shapes
 from guide.envs import observations as O
-from guide.envs import streams
 from guide.envs.actions import check_action
 from guide.envs.build import build_parts
 from guide.envs.curriculum import (
@@ -64,7 +64,7 @@ class NavEnv(EpisodeStateViews):
         cfg: the env config (terrain, camera, depth noise, locomotion, rewards, filter, curricula).
         num_envs: N parallel envs.
         seed: run seed in [0, 2**63); every random component derives its own generator from
-            it (fixed-episode mode: each episode its own streams, :mod:`guide.envs.streams`).
+            it (fixed-episode mode: each episode its own streams, :mod:`guide.streams`).
         device: torch device of every tensor.
         episodes: optional fixed episodes (see :meth:`set_episodes`); curricula are then off.
 
@@ -173,7 +173,7 @@ class NavEnv(EpisodeStateViews):
         An env with none left goes idle (``active`` False: zero command, no rewards, no records).
         Each episode's randomness (command limits, locomotion, depth noise) is keyed by ``(seed,
         episode index)`` and every per-env state restarts with it, so an episode plays the same
-        whatever ``num_envs`` and whichever env slot plays it (:mod:`guide.envs.streams`).
+        whatever ``num_envs`` and whichever env slot plays it (:mod:`guide.streams`).
         """
         self._schedule = EpisodeSchedule(episodes, self.cfg.terrain)
         self._build(self._schedule.layouts, grid_shape=None)
@@ -277,7 +277,7 @@ class NavEnv(EpisodeStateViews):
 
     def _start_streams(self, ids: torch.Tensor) -> torch.Tensor | None:
         """Fixed-episode mode: start the episodes' own random streams in envs ``ids (M,)``
-        (keyed by the episode index, :mod:`guide.envs.streams`, so an episode draws the same
+        (keyed by the episode index, :mod:`guide.streams`, so an episode draws the same
         in any env slot and batch): the command limits ``a_max`` / ``da_max`` (drawn at every
         episode start, whatever ``resample_on_reset``), the depth noise's seed (its frame
         counter restarts). Returns the locomotion keys ``(M,)``, or None for a backend that does

@@ -28,8 +28,8 @@ import math
 
 import torch
 
+from guide import streams
 from guide.contracts import PROPRIO_SLICES
-from guide.envs import streams
 from guide.robot.kinematics import invariant_atan2
 
 POLICY_ROW_MULTIPLE = 64
@@ -50,7 +50,7 @@ class PolicyController:
     order) and elementwise ops such as ``sigmoid`` or ``atan2`` another routine for the
     elements past the last full SIMD vector; with ``env`` given, a stochastic policy's action
     noise is keyed by ``(seed, episode index, step)`` of the env's fixed episodes
-    (:mod:`guide.envs.streams`), not drawn as one ``(N, 3)`` tensor.
+    (:mod:`guide.streams`), not drawn as one ``(N, 3)`` tensor.
 
     Args:
         model: the actor-critic (eval mode).

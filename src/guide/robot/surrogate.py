@@ -49,6 +49,7 @@ from guide.robot import kinematics, lite3
 from guide.robot.backend import PROPRIO_DIM, PROPRIO_SLICES, LocomotionStep
 from guide.robot.collision import CollisionMap
 from guide.robot.gait import GaitPlan, TrotGait
+from guide.streams import mix32
 
 log = logging.getLogger(__name__)
 
@@ -80,17 +81,10 @@ _CAND_TRANS = ("full", "slide1", "slide2", "full", "slide1", "slide2", "none", "
 _CAND_ROT = (True, True, True, False, False, False, True, False)
 
 
-def _mix32(x: torch.Tensor) -> torch.Tensor:
-    """32-bit integer hash (Wellons' ``lowbias32``-style) on int64 tensors holding [0, 2^32)."""
-    x = ((x >> 16) ^ x) * 0x45D9F3B & _M32
-    x = ((x >> 16) ^ x) * 0x45D9F3B & _M32
-    return (x >> 16) ^ x
-
-
 def _hash_uniform(key: torch.Tensor, count: int) -> torch.Tensor:
     """``(M, count)`` uniforms in [0, 1) from int64 keys ``(M,)``; pure function of the key."""
     j = torch.arange(count, device=key.device, dtype=torch.int64)
-    h = _mix32(key[:, None] ^ _mix32(j * 0x9E3779B1 & _M32 ^ 0x5BD1E995))
+    h = mix32(key[:, None] ^ mix32(j * 0x9E3779B1 & _M32 ^ 0x5BD1E995))
     return (h.to(torch.float64) / 4294967296.0).to(torch.float32)
 
 
@@ -147,7 +141,7 @@ class SurrogateLocomotion:
         self._env_ids = torch.arange(n, device=dev, dtype=torch.int64) + int(env_id_offset)
         gen = torch.Generator(device="cpu").manual_seed(self.seed)
         self._noise = torch.randn(_NOISE_ROWS, _NOISE_CHANNELS, generator=gen).to(dev)
-        self._seed_key = int(_mix32(torch.tensor([self.seed & _M32])).item())
+        self._seed_key = int(mix32(torch.tensor([self.seed & _M32])).item())
         k = cfg.substeps
         rho_ou = math.exp(-cfg.dt / cfg.twist_noise_tau)
         self._ou_mat, self._ou_pow = _lowpass_matrix(rho_ou, k, dev)
@@ -220,8 +214,8 @@ class SurrogateLocomotion:
 
     def _episode_key(self, ids: torch.Tensor) -> torch.Tensor:
         env = self._env_ids[ids]
-        key = _mix32((env * 0x27D4EB2F + self._seed_key) & _M32)
-        return _mix32(key ^ (self.episode[ids] * 0x165667B1 & _M32))
+        key = mix32((env * 0x27D4EB2F + self._seed_key) & _M32)
+        return mix32(key ^ (self.episode[ids] * 0x165667B1 & _M32))
 
     def reset(
         self,
@@ -253,7 +247,7 @@ class SurrogateLocomotion:
             key = torch.as_tensor(episode_keys, device=self.device).to(torch.int64).reshape(-1)
             if key.shape != ids.shape:
                 raise ValueError(f"episode_keys must be ({m},), got {tuple(key.shape)}")
-            key = _mix32((key & _M32) ^ self._seed_key)
+            key = mix32((key & _M32) ^ self._seed_key)
         u = _hash_uniform(key, _NUM_UNIFORMS)
 
         def between(r: tuple[float, float], x: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""Per-episode random streams of the fixed-episode mode (benchmarks).
+"""Counter-based random streams: per-episode keys of the fixed-episode mode (benchmarks).
 
 A benchmark must be a function of ``(policy, setting, seed, episodes, layouts)`` only: not of
 how many env slots play the episodes, which slot plays which, or in what order episodes end.
