@@ -11,7 +11,7 @@ from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
 from guide.workflows.accumulate import Protocol, accumulate
 from guide.workflows.factory import load_policy
 
-PROTOCOL = Protocol(settings=("cluttered-easy",), episodes=2, layouts=1)
+PROTOCOL = Protocol(settings=("cluttered-easy",), episodes=2, layouts=1, timeout_s=5.0)
 FAST = {"runner.iterations": 2, "runner.tensorboard": False, "env.episode_length_s": 2.0}
 
 
@@ -23,6 +23,7 @@ def test_rounds_resume_from_the_shipped_checkpoint_and_ship_only_improvements(tm
     shipped = models / "smoke-full.pt"
     record = json.loads((models / "smoke-full.json").read_text())
     assert record["score"] == first.score and record["protocol"]["episodes"] == 2
+    assert record["protocol"]["timeout_s"] == 5.0
     assert len(record["lineage"]) == 1 and record["lineage"][0]["iteration"] == 2
     assert (models / "smoke-full-eval.md").is_file()
     ck = load_checkpoint(shipped)
@@ -102,6 +103,7 @@ def test_demo_reports_the_shipped_checkpoint_beside_its_own_run(tmp_path):
         settings=("cluttered-easy",),
         layouts=1,
         episodes=2,
+        timeout_s=5.0,
         baselines=False,
         shipped=str(shipped),
     )
@@ -139,3 +141,12 @@ def test_a_staged_round_continues_the_shipped_model_without_the_estimator(tmp_pa
     assert not (second.run_dir / "estimator.pt").exists()  # the shipped estimator continues
     dagger = load_checkpoint(second.run_dir / "dagger.pt")
     assert dagger["config"]["stages"] == ["dagger", "ppo"]
+
+
+def test_the_default_protocol_matches_the_shipped_record():
+    """A field added to the protocol at its default leaves earlier records comparable."""
+    from pathlib import Path
+
+    record = Path(__file__).resolve().parents[1] / "models" / "cpu-full.json"
+    assert Protocol().as_dict() == json.loads(record.read_text())["protocol"]
+    assert Protocol(timeout_s=5.0).as_dict()["timeout_s"] == 5.0

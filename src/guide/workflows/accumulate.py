@@ -64,9 +64,14 @@ class Protocol:
     episodes: int = 100
     layouts: int = 10
     seed: int = 0
+    timeout_s: float = 60.0
+    """Episode time limit [s] (the benchmark's 60 s; shorter only for tests)."""
 
     def as_dict(self) -> dict[str, Any]:
-        return {**dataclasses.asdict(self), "settings": list(self.settings)}
+        d = {**dataclasses.asdict(self), "settings": list(self.settings)}
+        if self.timeout_s == Protocol.timeout_s:  # records written before the field match
+            del d["timeout_s"]
+        return d
 
 
 @dataclasses.dataclass
@@ -98,6 +103,7 @@ def _evaluate(path: Path, protocol: Protocol, device: str, plots: Path | None = 
         num_envs=min(protocol.episodes, 128),
         seed=protocol.seed,
         deployment_mode=False,
+        timeout_s=protocol.timeout_s,
     )
     factory, env_cfg, _ = controller_factory(str(path), None, device, True, protocol.seed)
     with torch.no_grad():

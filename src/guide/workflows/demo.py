@@ -63,6 +63,8 @@ class DemoConfig:
     """Layouts per setting."""
     episodes: int = 20
     """Episodes per setting."""
+    timeout_s: float = 60.0
+    """Episode time limit of the evaluation [s] (the benchmark's 60 s)."""
     baselines: bool = True
     """Also evaluate the oracle, explorer and classical baselines on the same suite."""
     shipped: str = "auto"
@@ -159,7 +161,9 @@ def run_demo(cfg: DemoConfig) -> Path:
         if done >= total:
             bar.close()
 
-    ecfg = EvalConfig(layouts=cfg.layouts, episodes=cfg.episodes, num_envs=cfg.episodes)
+    ecfg = EvalConfig(
+        layouts=cfg.layouts, episodes=cfg.episodes, num_envs=cfg.episodes, timeout_s=cfg.timeout_s
+    )
     results: dict[str, dict[str, Any]] = {}
     # (checkpoint, baseline, plot folder, row name; None = the controller's own name)
     rows: list[tuple[str | None, str | None, Path | None, str | None]] = [
