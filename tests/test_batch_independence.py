@@ -42,6 +42,25 @@ def test_oracle_benchmark_does_not_depend_on_num_envs():
     assert logs[0][0]["at_s"] == logs[1][0]["at_s"] and logs[0][0]["sr"] == 100.0
 
 
+def test_classical_benchmark_on_mujoco_does_not_depend_on_num_envs():
+    """The physics backend: reset joint noise and sensor noise keyed by the episode (the
+    classical baseline dead-reckons on the noisy proprio), the trot controller batch-invariant:
+    3 episodes on 3 slots vs 2."""
+    pytest.importorskip("mujoco")
+    env_cfg = dataclasses.replace(
+        ENV_CFG,
+        locomotion_backend="mujoco",
+        mujoco=dataclasses.replace(ENV_CFG.mujoco, init_noise_q=0.02),
+    )
+    cfg = EvalConfig(layouts=2, episodes=3, deployment_mode=False, timeout_s=3.0, seed=3)
+
+    def classical(env):
+        return ClassicalController(env.cfg.camera, env.num_envs, env.device)
+
+    logs = run(classical, "cluttered-easy", env_cfg, cfg, (3, 2))
+    assert_same_logs(logs[0][1], logs[1][1])
+
+
 def test_classical_benchmark_does_not_depend_on_num_envs():
     """The depth-reading baseline (depth noise per episode, dead-reckoning anchors)."""
     cfg = EvalConfig(layouts=1, episodes=3, deployment_mode=False, timeout_s=3.0, seed=5)

@@ -30,6 +30,7 @@ import torch
 from guide.config.mujoco import MujocoConfig
 from guide.contracts import PROPRIO_DIM, PROPRIO_SLICES, LocomotionStep
 from guide.robot.mujoco_controller import TrotController
+from guide.streams import mix32, normals, uniforms
 
 log = logging.getLogger(__name__)
 
@@ -132,9 +133,10 @@ class MujocoLocomotion:
             ``box_tile (K,)`` become static MuJoCo boxes, one compiled model per tile.
     """
 
-    episode_keyed: bool = False
-    """Its reset noise comes from one generator per backend (fixed episodes are therefore not
-    independent of ``num_envs`` on MuJoCo)."""
+    episode_keyed: bool = True
+    """``reset`` takes ``episode_keys``: an episode's reset joint noise and sensor noise are then
+    functions of its key and step (``guide.streams``), whatever the env slot and ``num_envs``;
+    envs reset without keys draw from the backend's generator."""
 
     def __init__(
         self,
@@ -162,6 +164,10 @@ class MujocoLocomotion:
         self.collision = collision
         self.world = world
         self._gen = torch.Generator().manual_seed(int(seed))
+        self._seed_key = int(mix32(torch.tensor([int(seed) & 0xFFFFFFFF])).item())
+        self._key = torch.zeros(num_envs, dtype=torch.int64)  # per-episode keys ...
+        self._keyed = torch.zeros(num_envs, dtype=torch.bool)  # ... where given at reset
+        self._key_step = torch.zeros(num_envs, dtype=torch.int64)  # policy steps since
         self._models: dict[int, Any] = {}
         self._n_boxes = 0
         if world is not None:
@@ -213,11 +219,18 @@ class MujocoLocomotion:
             self._apply_models()
 
     # ------------------------------------------------------------------------------------------
-    def reset(self, env_ids: torch.Tensor, pose_w: torch.Tensor) -> None:
+    def reset(
+        self,
+        env_ids: torch.Tensor,
+        pose_w: torch.Tensor,
+        episode_keys: torch.Tensor | None = None,
+    ) -> None:
         """Place envs ``env_ids (M,)`` standing still at ``pose_w (M, 3) = [x, y, yaw]`` (world).
 
         The robot is dropped 5 mm above its standing height in the controller's standing pose
-        (plus ``cfg.init_noise_q`` uniform joint noise from the backend's generator).
+        (plus ``cfg.init_noise_q`` uniform joint noise). ``episode_keys (M,)`` (int64 in
+        [0, 2^32)): that noise and the episode's sensor noise come from these keys
+        (``guide.streams``); None: from the backend's generator.
         """
         ids = torch.as_tensor(env_ids).to(torch.long).reshape(-1).cpu()
         pose = torch.as_tensor(pose_w, dtype=torch.float64).reshape(-1, 3).cpu().numpy()
@@ -231,9 +244,9 @@ class MujocoLocomotion:
         idn = ids.numpy()
         self.batch.reset(idn, stage=int(mujoco.mjtStage.mjSTAGE_NONE))
         m = len(idn)
+        u = self._reset_uniforms(ids, episode_keys)
         q = np.broadcast_to(self._q_stand, (m, 12)).copy()
         if self.cfg.init_noise_q > 0:
-            u = torch.rand(m, 12, generator=self._gen, dtype=torch.float64).numpy()
             q += self.cfg.init_noise_q * (2 * u - 1)
         qpos = np.zeros((m, 19))
         qpos[:, 0:2] = pose[:, :2]
@@ -366,16 +379,38 @@ class MujocoLocomotion:
             fell=self._t(fell, torch.bool),
         )
 
+    def _reset_uniforms(self, ids: torch.Tensor, keys: torch.Tensor | None) -> np.ndarray:
+        """``(M, 12)`` float64 uniforms of the reset joint noise of envs ``ids``: of their
+        episode keys (remembered for the sensor noise) or of the backend's generator."""
+        m = ids.numel()
+        self._key_step[ids] = 0
+        if keys is None:
+            self._keyed[ids] = False
+            return torch.rand(m, 12, generator=self._gen, dtype=torch.float64).numpy()
+        key = torch.as_tensor(keys).to(torch.int64).reshape(-1).cpu()
+        if key.shape != ids.shape:
+            raise ValueError(f"episode_keys must be ({m},), got {tuple(key.shape)}")
+        key = mix32((key & 0xFFFFFFFF) ^ self._seed_key)
+        self._key[ids], self._keyed[ids] = key, True
+        return uniforms(key, 12).to(torch.float64).numpy()
+
     def _add_sensor_noise(self, frames: np.ndarray) -> None:
-        """Add white encoder / IMU noise (``cfg.*_noise``) to ``frames (N, S, 46)`` in place."""
+        """Add white encoder / IMU noise (``cfg.*_noise``) to ``frames (N, S, 46)`` in place:
+        keyed envs read their episode's stream at its step, the others the generator."""
         cfg = self.cfg
         sigma = np.zeros(PROPRIO_DIM)
         sigma[_P["ang_vel_b"]], sigma[_P["gravity_b"]] = cfg.gyro_noise, cfg.gravity_noise
         sigma[_P["q"]], sigma[_P["dq"]] = cfg.joint_pos_noise, cfg.joint_vel_noise
+        step = self._key_step.clone()
+        self._key_step += 1
         if not sigma.any():
             return
-        z = torch.randn(frames.shape, generator=self._gen, dtype=torch.float64).numpy()
-        frames += sigma * z
+        z = torch.randn(frames.shape, generator=self._gen, dtype=torch.float64)
+        keyed = self._keyed.nonzero().flatten()
+        if keyed.numel():
+            kz = normals(self._key[keyed], frames[0].size, counter=step[keyed])
+            z[keyed] = kz.to(torch.float64).reshape(-1, *frames.shape[1:])
+        frames += sigma * z.numpy()
 
     # ------------------------------------------------------------------------------------------
     _PHYSICS_FIELDS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time")
@@ -401,6 +436,11 @@ class MujocoLocomotion:
                 "touch": torch.from_numpy(self._touch.copy()),
             },
             "generator": self._gen.get_state(),
+            "streams": {
+                "key": self._key.clone(),
+                "keyed": self._keyed.clone(),
+                "step": self._key_step.clone(),
+            },
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -427,6 +467,10 @@ class MujocoLocomotion:
         self._qacc = state["readings"]["qacc"].cpu().numpy().copy()
         self._touch = state["readings"]["touch"].cpu().numpy().copy()
         self._gen.set_state(state["generator"])
+        if "streams" in state:
+            self._key = state["streams"]["key"].clone()
+            self._keyed = state["streams"]["keyed"].clone()
+            self._key_step = state["streams"]["step"].clone()
 
     @property
     def base_pos_w(self) -> torch.Tensor:

@@ -37,7 +37,7 @@ def gravity_to_roll_pitch(gravity_b: torch.Tensor) -> tuple[torch.Tensor, torch.
     """Roll (left side up +) and pitch (nose down +) [rad] from the projected gravity ``(N, 3)``."""
     g = gravity_b / gravity_b.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     pitch = torch.asin(g[:, 0].clamp(-1.0, 1.0))
-    roll = torch.atan2(-g[:, 1], -g[:, 2])
+    roll = kinematics.invariant_atan2(-g[:, 1], -g[:, 2])  # per env, whatever N
     return roll, pitch
 
 
