@@ -34,7 +34,7 @@ BASELINE_ROWS = {
     "explorer": "Explorer (depth mapping + planning, true pose)",
 }
 
-#: Keys of each setting's entry in the JSON (docs/architecture.md) - absent metrics are null.
+#: Keys of each setting's entry in the JSON (docs/modules.md, Eval) - absent metrics are null.
 JSON_KEYS = ("sr", "at_s", "cr", "mte_target_m", "mte_spawn_m", "mte_velocity_mps", "fd_m",
              "episodes", "layouts")  # fmt: skip
 
@@ -125,7 +125,7 @@ def write_results(
     markdown_path: str | Path | None = None,
     extra: dict[str, Any] | None = None,
 ) -> str:
-    """Write ``{row: {setting: metrics}}`` as JSON (per row and setting the keys of docs/architecture.md plus
+    """Write ``{row: {setting: metrics}}`` as JSON (per row and setting the keys of docs/modules.md plus
     ``sr_ci``, ``wall_s``) and as markdown tables; returns the markdown."""
     md = "\n\n".join(
         [
