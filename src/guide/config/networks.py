@@ -53,6 +53,10 @@ class NetworkConfig:
     gyro yaw rate; ``guide.networks.odometry``) in the recurrent state, and let the goal and
     spawn heads predict corrections to the anchors it gives. False: the paper's heads, which
     learn the integration themselves (``cpu`` sets True: docs/training.md)."""
+    odometry_velocity: str = "command"
+    """What velocity the odometry prior integrates: ``"command"``, the executed command of
+    every frame (wrong whenever the base does not follow it: a wall, a slip), or ``"head"``,
+    the velocity head's estimate of the step (needs a variant with the velocity head)."""
     proprio_dt: float = 0.005
     """Period of the proprio frames the odometry prior integrates [s] (200 Hz)."""
     time_saturation_s: float = 0.0
@@ -108,6 +112,11 @@ class NetworkConfig:
             raise ConfigError("NetworkConfig.map_channels must be non-empty")
         if self.huber_delta <= 0:
             raise ConfigError(f"NetworkConfig.huber_delta must be > 0, got {self.huber_delta}")
+        if self.odometry_velocity not in ("command", "head"):
+            raise ConfigError(
+                "NetworkConfig.odometry_velocity must be 'command' or 'head', got "
+                f"{self.odometry_velocity!r}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)

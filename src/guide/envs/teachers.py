@@ -38,6 +38,13 @@ class FieldTeacher:
         clearance: clearance from obstacles a ray keeps [m] where the base has it (less where
             the base is already closer, never less than the field's footprint radius).
         final_radius: within this distance of a visible goal, the final approach starts [m].
+        hold_radius: the final approach walks to the goal's position first (pursuit, as far
+            away) and turns to the goal's heading only within this distance, holding the
+            position; None: position and heading at once, from ``final_radius`` on (the
+            explorer's approach, which needs lateral steps).
+        behind: with the carrot more than this far behind the heading [rad], keep turning the
+            way the env last turned (no flip-flop at +-pi); the direction is per-episode state
+            (:meth:`reset`, :meth:`state_dict`).
     """
 
     def __init__(
@@ -50,12 +57,17 @@ class FieldTeacher:
         num_angles: int = 36,
         clearance: float = 0.45,
         final_radius: float = 0.6,
+        hold_radius: float | None = 0.12,
+        behind: float = 2.5,
     ) -> None:
         self.env = env
         self.speed = float(speed)
         self.yaw_gain = float(yaw_gain)
         self.clearance = float(clearance)
         self.final_radius = float(final_radius)
+        self.hold_radius = hold_radius
+        self.behind = float(behind)
+        self.turn = torch.zeros(env.num_envs, device=env.device)  # committed turn direction
         dev = env.device
         radii = torch.arange(1, int(round(lookahead / ray_step)) + 1, device=dev) * ray_step
         angles = torch.arange(num_angles, device=dev) * (2 * math.pi / num_angles)
@@ -130,11 +142,25 @@ class FieldTeacher:
         carrot = torch.where(visible[:, None], goal_xy, carrot)
         return carrot, visible
 
+    def reset(self, done: torch.Tensor) -> None:
+        """Forget the committed turn direction of the ``done (N,)`` envs."""
+        self.turn = torch.where(done, torch.zeros_like(self.turn), self.turn)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {"turn": self.turn.clone()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        self.turn = state["turn"].to(self.turn)
+
     @torch.no_grad()
     def __call__(self) -> torch.Tensor:
         """``(N, 3)`` raw twists ``[vx, vy, wz]`` within each env's ``a_max``."""
         carrot, visible = self.carrot()
-        return pursue(self.env, carrot, visible, self.speed, self.yaw_gain, self.final_radius)
+        action, self.turn = pursue(
+            self.env, carrot, visible, self.speed, self.yaw_gain, self.final_radius,
+            hold_radius=self.hold_radius, turn=self.turn, behind=self.behind,
+        )  # fmt: skip
+        return action
 
 
 def pursue(
@@ -144,11 +170,19 @@ def pursue(
     speed: float = 1.0,
     yaw_gain: float = 2.0,
     final_radius: float = 0.6,
-) -> torch.Tensor:
+    hold_radius: float | None = None,
+    turn: torch.Tensor | None = None,
+    behind: float = 2.5,
+):
     """Pure pursuit of tile-frame points ``carrot (N, 2)`` from the env's true base pose:
-    turn toward the carrot and walk when aligned; where ``final (N,)`` (the carrot is the goal
-    itself) and it is nearer than ``final_radius``, P control on the goal position and
-    heading. Returns ``(N, 3)`` raw twists within each env's ``a_max``."""
+    turn toward the carrot and walk when aligned. Where ``final (N,)`` (the carrot is the goal
+    itself): with ``hold_radius`` None, nearer than ``final_radius`` P control on the goal
+    position and heading at once; with ``hold_radius``, pursuit down to the goal position and
+    P control (position held, heading turned) only nearer than ``hold_radius``.
+
+    Returns ``(N, 3)`` raw twists within each env's ``a_max``; with ``turn (N,)`` (the
+    committed turn direction, +-1 or 0 for none), ``(action, new turn)``: a carrot more than
+    ``behind`` rad behind is turned to the committed side."""
     xy = env.world.to_tile(env.tile, env.base_pos_w[:, :2])
     yaw = env.base_yaw
     delta = carrot - xy
@@ -156,17 +190,22 @@ def pursue(
     dx, dy = c * delta[:, 0] + s * delta[:, 1], -s * delta[:, 0] + c * delta[:, 1]
     dist = torch.hypot(dx, dy)
     bearing = invariant_atan2(dy, dx)  # per env, whatever N
+    if turn is not None:
+        flip = (bearing.abs() > behind) & (turn != 0) & (torch.sign(bearing) != turn)
+        bearing = torch.where(flip, turn * bearing.abs(), bearing)
+        turn = torch.sign(bearing)
     align = torch.clamp(torch.cos(bearing), min=0.0).square().square()
     vx = speed * align * torch.clamp(dist / 0.8, max=1.0)
     vy = (0.8 * dy).clamp(-0.3, 0.3) * align
     wz = yaw_gain * bearing
-    near = final & (dist < final_radius)
+    near = final & (dist < (final_radius if hold_radius is None else hold_radius))
     heading_err = wrap_angle(env.goal_l[:, 2] - yaw)
     vx = torch.where(near, (1.5 * dx).clamp(-0.4, 0.4), vx)
     vy = torch.where(near, (1.5 * dy).clamp(-0.3, 0.3), vy)
     wz = torch.where(near, 1.5 * heading_err, wz)
     action = torch.stack([vx, vy, wz], dim=-1)
-    return torch.maximum(torch.minimum(action, env.a_max), -env.a_max)
+    action = torch.maximum(torch.minimum(action, env.a_max), -env.a_max)
+    return action if turn is None else (action, turn)
 
 
 class ExcitationDriver:

@@ -331,6 +331,10 @@ class GuideActorCritic(nn.Module):
             )
             if on
         )
+        if cfg.odometry_prior and cfg.odometry_velocity == "head" and "vel" not in self.anchor_names:
+            raise ValueError(
+                f"odometry_velocity='head' integrates the velocity head; variant {variant!r} has none"
+            )
         self.prop = ProprioEncoder(cfg, pdim, n_low, n_high_eff)
         self.prop_gru = nn.GRU(cfg.prop_dim, cfg.prop_gru_dim)
         self.anchor_heads = nn.ModuleDict(
@@ -366,6 +370,11 @@ class GuideActorCritic(nn.Module):
     def state_keys(self) -> tuple[str, ...]:
         """Names of this model's recurrent state tensors (``initial_state`` order)."""
         return STATE_KEYS + (("pose",) if self.cfg.odometry_prior else ())
+
+    def _odometry_velocity(self, anchors: Mapping[str, torch.Tensor]) -> torch.Tensor | None:
+        """The velocity the odometry prior integrates: the velocity head's (``"head"``) or
+        None (the frames' commands)."""
+        return anchors["vel"] if self.cfg.odometry_velocity == "head" else None
 
     def _with_prior(
         self, anchors: dict[str, torch.Tensor], pose: torch.Tensor, goal0: torch.Tensor
@@ -490,8 +499,9 @@ class GuideActorCritic(nn.Module):
         pose = None
         if self.cfg.odometry_prior:
             pose = odometry.integrate_step(
-                state["pose"], prop_high, state["fresh"], self.cfg.proprio_dt
-            )
+                state["pose"], prop_high, state["fresh"], self.cfg.proprio_dt,
+                self._odometry_velocity(anchors),
+            )  # fmt: skip
             anchors = self._with_prior(anchors, pose, goal0)
         f_new = self.depth_cnn(depth_new).unsqueeze(1)  # (B, 1, Dd)
         fresh = state["fresh"].view(-1, 1, 1) > 0.5
@@ -676,8 +686,9 @@ class GuideActorCritic(nn.Module):
         pose = None
         if self.cfg.odometry_prior:
             pose = odometry.integrate_sequence(
-                state["pose"], obs_seq["prop_high"], reset, self.cfg.proprio_dt
-            )
+                state["pose"], obs_seq["prop_high"], reset, self.cfg.proprio_dt,
+                self._odometry_velocity(anchors),
+            )  # fmt: skip
             anchors = self._with_prior(anchors, pose, obs_seq["goal0"])
         return z_p, h_p, anchors, pose
 

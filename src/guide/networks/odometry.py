@@ -3,9 +3,11 @@
 The goal and spawn anchors are functions of the base's pose in the spawn frame; a GRU has to
 learn to integrate that pose from the proprio history, and at a few million samples it does
 so poorly (docs/training.md). With the prior, the network integrates the pose itself, in its
-recurrent state, from what every proprio frame holds: the executed planar command ``a_prev``
-(``vx``, ``vy``) rotated by the heading that the gyro's yaw rate integrates, at 200 Hz. The
-goal and spawn heads then predict *corrections* to the anchors this pose gives, so the
+recurrent state: a planar body velocity rotated by the heading that the gyro's yaw rate
+integrates, at 200 Hz. The velocity is either the executed command ``a_prev`` (``vx``, ``vy``)
+of every proprio frame, or, given ``velocity``, one estimate per policy step held over its
+frames (the network's velocity head: unlike the command, it stops when a wall stops the base).
+The goal and spawn heads then predict *corrections* to the anchors this pose gives, so the
 learned part only has to explain tracking error and drift. Nothing here is learned and
 everything is differentiable tensor algebra (it exports to ONNX).
 
@@ -26,21 +28,29 @@ def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.atan2(torch.sin(a), torch.cos(a))
 
 
-def _increments(frames: torch.Tensor, yaw0: torch.Tensor, dt: float):
-    """Yaw and planar position increments of ``frames (..., K, 46)`` from heading ``yaw0``."""
+def _increments(frames: torch.Tensor, yaw0: torch.Tensor, dt: float, velocity=None):
+    """Yaw and planar position increments of ``frames (..., K, 46)`` from heading ``yaw0``;
+    the body velocity is each frame's command, or ``velocity (..., >= 2)`` over all K."""
     wz = frames[..., _GYRO][..., 2]
     yaw = yaw0[..., None] + torch.cumsum(wz, -1) * dt  # heading after each frame
-    v = frames[..., _CMD]
+    v = frames[..., _CMD] if velocity is None else velocity[..., None, :2]
     c, s = torch.cos(yaw), torch.sin(yaw)
     dx = ((c * v[..., 0] - s * v[..., 1]).sum(-1)) * dt
     dy = ((s * v[..., 0] + c * v[..., 1]).sum(-1)) * dt
     return yaw[..., -1] - yaw0, torch.stack([dx, dy], -1)
 
 
-def integrate_step(pose: torch.Tensor, frames: torch.Tensor, fresh: torch.Tensor, dt: float):
+def integrate_step(
+    pose: torch.Tensor,
+    frames: torch.Tensor,
+    fresh: torch.Tensor,
+    dt: float,
+    velocity: torch.Tensor | None = None,
+):
     """Pose ``(B, 3)`` after one policy step's frames ``(B, K, 46)``; zero where ``fresh``
-    (an episode start: its frames are the first frame repeated, not motion)."""
-    dyaw, dxy = _increments(frames, pose[:, 2], dt)
+    (an episode start: its frames are the first frame repeated, not motion). ``velocity
+    (B, >= 2)``: the body velocity over the step instead of the frames' commands."""
+    dyaw, dxy = _increments(frames, pose[:, 2], dt, velocity)
     new = torch.cat([pose[:, :2] + dxy, (pose[:, 2] + dyaw)[:, None]], -1)
     return torch.where(fresh[:, None] > 0.5, torch.zeros_like(new), new)
 
@@ -59,15 +69,20 @@ def _segment_cumsum(x: torch.Tensor, reset: torch.Tensor, init: torch.Tensor) ->
 
 
 def integrate_sequence(
-    pose0: torch.Tensor, frames: torch.Tensor, reset: torch.Tensor, dt: float
+    pose0: torch.Tensor,
+    frames: torch.Tensor,
+    reset: torch.Tensor,
+    dt: float,
+    velocity: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Poses ``(T, B, 3)`` after each step of ``frames (T, B, K, 46)``, from ``pose0 (B, 3)``,
-    restarting at zero where ``reset (T, B)`` (the replay of :func:`integrate_step`). The
-    headings are a segmented cumulative sum, then the rotated position increments are."""
+    restarting at zero where ``reset (T, B)`` (the replay of :func:`integrate_step`, with
+    ``velocity (T, B, >= 2)`` where it had one). The headings are a segmented cumulative sum,
+    then the rotated position increments are."""
     wz = frames[..., _GYRO][..., 2]  # (T, B, K)
     dyaw = torch.where(reset, torch.zeros_like(wz[..., 0]), wz.sum(-1) * dt)
     yaw_end = _segment_cumsum(dyaw[..., None], reset, pose0[:, 2:])[..., 0]
-    _, dxy = _increments(frames, yaw_end - dyaw, dt)
+    _, dxy = _increments(frames, yaw_end - dyaw, dt, velocity)
     dxy = torch.where(reset[..., None], torch.zeros_like(dxy), dxy)
     xy = _segment_cumsum(dxy, reset, pose0[:, :2])
     return torch.cat([xy, yaw_end[..., None]], -1)
