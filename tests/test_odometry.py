@@ -5,9 +5,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import pytest
 import torch
 
 from conftest import OBS_SHAPES
+from guide.config.base import ConfigError
 from guide.config.networks import NETWORK_PRESETS
 from guide.contracts import PROPRIO_DIM, PROPRIO_SLICES
 from guide.networks import GuideActorCritic, odometry
@@ -58,17 +60,50 @@ def test_anchors_of_a_pose():
     torch.testing.assert_close(spawn, torch.tensor([0.0, 1.0, -math.pi / 2]))
 
 
-def _model():
+def test_a_velocity_estimate_replaces_the_commands():
+    # the command says 1 m/s forward, the estimate says the base stands (a wall): the pose stays
+    f = torch.zeros(1, 20, PROPRIO_DIM)
+    f[..., PROPRIO_SLICES["a_prev"]] = torch.tensor([1.0, 0.0, 0.0])
+    still = odometry.integrate_step(torch.zeros(1, 3), f, torch.zeros(1), 0.005, torch.zeros(1, 3))
+    assert torch.equal(still, torch.zeros(1, 3))
+    side = odometry.integrate_step(torch.zeros(1, 3), f, torch.zeros(1), 0.005,
+                                   torch.tensor([[0.0, 0.5, 0.0]]))  # fmt: skip
+    torch.testing.assert_close(side, torch.tensor([[0.0, 0.05, 0.0]]))
+
+
+def test_sequence_with_velocities_replays_the_steps():
+    t_len, b = 7, 3
+    frames = _frames(t_len, b, seed=3)
+    vel = torch.randn(t_len, b, 3, generator=torch.Generator().manual_seed(4))
+    reset = torch.zeros(t_len, b, dtype=torch.bool)
+    reset[2, 0] = reset[5, 2] = True
+    pose0 = torch.randn(b, 3)
+    seq = odometry.integrate_sequence(pose0, frames, reset, 0.005, vel)
+    pose = pose0
+    for t in range(t_len):
+        pose = odometry.integrate_step(pose, frames[t], reset[t].float(), 0.005, vel[t])
+        torch.testing.assert_close(seq[t], pose, rtol=1e-5, atol=1e-6)
+
+
+def _model(velocity="command", variant="full"):
     cfg = dataclasses.replace(NETWORK_PRESETS["small"], odometry_prior=True, prop_dim=16,
                               prop_gru_dim=16, depth_dim=16, spatial_gru_dim=16,
                               actor_hidden=(16,), critic_hidden=(16,), map_dim=16,
-                              critic_vec_dim=16)  # fmt: skip
+                              critic_vec_dim=16, odometry_velocity=velocity)  # fmt: skip
     torch.manual_seed(0)
-    return GuideActorCritic(cfg, "full", OBS_SHAPES).eval()
+    return GuideActorCritic(cfg, variant, OBS_SHAPES).eval()
 
 
-def test_model_with_the_prior_acts_and_replays_alike(tmp_path):
-    m = _model()
+def test_the_velocity_source_is_checked():
+    with pytest.raises(ConfigError, match="odometry_velocity"):
+        dataclasses.replace(NETWORK_PRESETS["small"], odometry_velocity="imu")
+    with pytest.raises(ValueError, match="velocity head"):
+        _model("head", "no-velocity")
+
+
+@pytest.mark.parametrize("velocity", ["command", "head"])
+def test_model_with_the_prior_acts_and_replays_alike(velocity):
+    m = _model(velocity)
     assert m.state_keys[-1] == "pose"
     t_len, b = 5, 2
     g = torch.Generator().manual_seed(1)
@@ -81,15 +116,22 @@ def test_model_with_the_prior_acts_and_replays_alike(tmp_path):
     obs["depth"][1:, :, :-1] = obs["depth"][:-1, :, 1:]  # the env's depth history contract
     state = m.initial_state(b, "cpu")
     state0 = state
-    acted = []
+    acted, poses, vels = [], [], []
     with torch.no_grad():
         for t in range(t_len):
             out = m.act({k: v[t] for k, v in obs.items()}, state, deterministic=True)
             acted.append(out.anchors["goal"])
+            poses.append(out.state["pose"])
+            vels.append(out.anchors["vel"])
             state = out.state
         ev = m.evaluate(obs, state0, torch.zeros(t_len, b, dtype=torch.bool),
                         torch.zeros(t_len, b, 3))  # fmt: skip
     torch.testing.assert_close(ev.anchors["goal"], torch.stack(acted), rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(ev.state["pose"], poses[-1], rtol=1e-4, atol=1e-5)
+    # the pose integrates what the config names: the frames' commands or the velocity head
+    v = vels[1] if velocity == "head" else None
+    step = odometry.integrate_step(poses[0], obs["prop_high"][1], torch.zeros(b), 0.005, v)
+    torch.testing.assert_close(poses[1], step)
     # an untrained model's goal anchor is the dead-reckoned goal itself (zero corrections)
     pose = ev.state["pose"]
     goal, _ = odometry.anchors_from_pose(pose, obs["goal0"][-1])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import torch
@@ -48,6 +49,33 @@ def test_field_teacher_respects_the_command_limits_and_aims_at_a_visible_goal():
     torch.testing.assert_close(carrot[0], env.goal_l[0, :2])
     a = teacher()
     assert (a.abs() <= env.a_max + 1e-6).all() and a[0, 0] > 0  # walks forward to it
+
+
+def test_field_teacher_walks_to_the_goal_before_turning_to_its_heading():
+    # the goal 0.4 m ahead, its heading 90 degrees to the left
+    env = _fixed_env((3.0, 6.0, 0.0), (3.4, 6.0, math.pi / 2))
+    first = FieldTeacher(env)()[0]
+    assert first[0] > 0.3 and abs(float(first[2])) < 0.05  # walks straight at it
+    both = FieldTeacher(env, hold_radius=None)()[0]
+    assert both[2] > 0.5  # the explorer's approach turns at once
+    # within the hold radius: the position held, the heading turned
+    env = _fixed_env((3.0, 6.0, 0.0), (3.08, 6.0, math.pi / 2))
+    near = FieldTeacher(env)()[0]
+    assert near[2] > 0.5 and abs(float(near[0])) <= 1.5 * 0.08 + 1e-6
+
+
+def test_field_teacher_keeps_its_turn_direction_when_the_carrot_is_behind():
+    # the goal straight behind, a hair to the left: bearing just under +pi
+    env = _fixed_env((6.0, 6.0, 0.0), (4.5, 6.01, 0.0))
+    teacher = FieldTeacher(env)
+    assert teacher()[0, 2] > 0  # uncommitted: the shorter way, left
+    teacher.turn.fill_(-1.0)
+    assert teacher()[0, 2] < 0 and teacher.turn[0] == -1  # committed right: keeps turning right
+    saved = teacher.state_dict()
+    teacher.reset(torch.ones(1, dtype=torch.bool))
+    assert teacher.turn[0] == 0 and teacher()[0, 2] > 0
+    teacher.load_state_dict(saved)
+    assert teacher.turn[0] == -1
 
 
 def test_excitation_driver_is_seeded_and_bounded():
