@@ -138,12 +138,13 @@ def test_model_with_the_prior_acts_and_replays_alike(velocity):
     torch.testing.assert_close(ev.anchors["goal"][-1], goal, rtol=1e-4, atol=1e-5)
 
 
-def test_model_with_the_prior_exports_its_pose_state(tmp_path):
+@pytest.mark.parametrize("velocity", ["command", "head"])
+def test_model_with_the_prior_exports_its_pose_state(tmp_path, velocity):
     import onnxruntime as ort
 
     from guide.networks.export import export_onnx
 
-    m = _model()
+    m = _model(velocity)
     path = tmp_path / "p.onnx"
     wrapper = export_onnx(m, str(path))
     assert "pose" in wrapper.input_names and "pose_out" in wrapper.output_names
@@ -156,4 +157,8 @@ def test_model_with_the_prior_exports_its_pose_state(tmp_path):
     with torch.no_grad():
         ref = wrapper(*(torch.from_numpy(x) for x in inputs))
     torch.testing.assert_close(torch.from_numpy(out["pose_out"]), ref[-1], rtol=1e-5, atol=1e-6)
-    assert abs(float(out["pose_out"][0, 0]) - 0.05) < 1e-5  # 0.5 m/s for 0.1 s
+    if velocity == "command":
+        assert abs(float(out["pose_out"][0, 0]) - 0.05) < 1e-5  # 0.5 m/s for 0.1 s
+    else:  # the velocity head's estimate for 0.1 s
+        vel = out["vel"]
+        assert abs(float(out["pose_out"][0, 0]) - 0.1 * float(vel[0, 0])) < 1e-5
