@@ -50,6 +50,16 @@ def episode_keys(key: int, episode: torch.Tensor, channel: str) -> torch.Tensor:
     return mix32(e ^ ch)
 
 
+def backend_keys(keys, m: int, backend_key: int, device=None) -> torch.Tensor:
+    """A caller's episode keys ``(m,)`` (int64 in [0, 2^32)) for ``m`` resetting envs, mixed
+    with a backend's own key (its seed's :func:`mix32`), so two backends seeded apart draw
+    apart. Raises ``ValueError`` for another shape."""
+    key = torch.as_tensor(keys, device=device).to(torch.int64).reshape(-1)
+    if key.shape != (m,):
+        raise ValueError(f"episode_keys must be ({m},), got {tuple(key.shape)}")
+    return mix32((key & _M32) ^ (int(backend_key) & _M32))
+
+
 def uniforms(keys: torch.Tensor, count: int, counter: torch.Tensor | None = None) -> torch.Tensor:
     """``(M, count)`` float32 uniforms in [0, 1) (24-bit grid, exact in float32) of the keys
     ``(M,)``, optionally at a per-key step ``counter (M,)`` (int): pure functions of both."""

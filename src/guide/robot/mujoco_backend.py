@@ -30,7 +30,7 @@ import torch
 from guide.config.mujoco import MujocoConfig
 from guide.contracts import PROPRIO_DIM, PROPRIO_SLICES, LocomotionStep
 from guide.robot.mujoco_controller import TrotController
-from guide.streams import mix32, normals, uniforms
+from guide.streams import backend_keys, mix32, normals, uniforms
 
 log = logging.getLogger(__name__)
 
@@ -387,10 +387,7 @@ class MujocoLocomotion:
         if keys is None:
             self._keyed[ids] = False
             return torch.rand(m, 12, generator=self._gen, dtype=torch.float64).numpy()
-        key = torch.as_tensor(keys).to(torch.int64).reshape(-1).cpu()
-        if key.shape != ids.shape:
-            raise ValueError(f"episode_keys must be ({m},), got {tuple(key.shape)}")
-        key = mix32((key & 0xFFFFFFFF) ^ self._seed_key)
+        key = backend_keys(torch.as_tensor(keys).cpu(), m, self._seed_key)
         self._key[ids], self._keyed[ids] = key, True
         return uniforms(key, 12).to(torch.float64).numpy()
 

@@ -49,7 +49,7 @@ from guide.robot import kinematics, lite3
 from guide.robot.backend import PROPRIO_DIM, PROPRIO_SLICES, LocomotionStep
 from guide.robot.collision import CollisionMap
 from guide.robot.gait import GaitPlan, TrotGait
-from guide.streams import mix32
+from guide.streams import backend_keys, mix32
 
 log = logging.getLogger(__name__)
 
@@ -244,10 +244,7 @@ class SurrogateLocomotion:
         if episode_keys is None:
             key = self._episode_key(ids)
         else:
-            key = torch.as_tensor(episode_keys, device=self.device).to(torch.int64).reshape(-1)
-            if key.shape != ids.shape:
-                raise ValueError(f"episode_keys must be ({m},), got {tuple(key.shape)}")
-            key = mix32((key & _M32) ^ self._seed_key)
+            key = backend_keys(episode_keys, m, self._seed_key, self.device)
         u = _hash_uniform(key, _NUM_UNIFORMS)
 
         def between(r: tuple[float, float], x: torch.Tensor) -> torch.Tensor:
