@@ -315,7 +315,9 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     # budget; the iteration counts only bound it.
     "cpu": TrainConfig(
         env=ENV_PRESETS["cpu"],
-        network=dataclasses.replace(NETWORK_PRESETS["small"], odometry_prior=True),
+        network=dataclasses.replace(
+            NETWORK_PRESETS["small"], odometry_prior=True, odometry_velocity="head"
+        ),
         ppo=PPOConfig(
             num_epochs=3,
             estimation_coef=5.0,
