@@ -132,6 +132,15 @@ def test_stream_draws_are_pure_functions_of_their_keys():
         streams.episode_keys(key, ep, "nope")
 
 
+def test_normal_draws_stay_finite_in_the_top_cell():
+    # key 20009, draw 612: the uniform is the grid's last cell, whose centre is 1.0 in float32
+    # (a MuJoCo sensor-noise draw of inf turned a 30-episode benchmark's frames to NaN)
+    keys = torch.tensor([20009])
+    assert float(streams.uniforms(keys, 613)[0, 612]) == 1.0 - 2.0**-24
+    z = streams.normals(keys, 613)[0, 612]
+    assert torch.isfinite(z) and 5.0 < float(z) < 6.0
+
+
 def test_keyed_surrogate_batch_equals_each_env_alone_exactly():
     """40 envs (full SIMD vectors) vs each alone (the vector remainder): the same keys give the
     same frames and poses bit for bit (no size-dependent routine such as atan2 or pow)."""

@@ -75,4 +75,5 @@ def normals(keys: torch.Tensor, count: int, counter: torch.Tensor | None = None)
     """``(M, count)`` float32 standard-normal draws (the quantile of :func:`uniforms` at the
     cell centre, so never infinite; tails to about +-5.3 sigma)."""
     u = uniforms(keys, count, counter) + 0.5 / 16777216.0
-    return torch.special.ndtri(u)
+    # the top cell's centre rounds to 1.0 in float32 (ndtri: inf); keep it one ulp below
+    return torch.special.ndtri(u.clamp(max=1.0 - 2.0**-24))
