@@ -56,7 +56,8 @@ class NetworkConfig:
     odometry_velocity: str = "command"
     """What velocity the odometry prior integrates: ``"command"``, the executed command of
     every frame (wrong whenever the base does not follow it: a wall, a slip), or ``"head"``,
-    the velocity head's estimate of the step (needs a variant with the velocity head)."""
+    the velocity head's estimate of the step (needs a variant with the velocity head; the goal
+    and spawn losses then train it through the integration as well)."""
     proprio_dt: float = 0.005
     """Period of the proprio frames the odometry prior integrates [s] (200 Hz)."""
     time_saturation_s: float = 0.0
