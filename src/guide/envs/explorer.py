@@ -310,4 +310,5 @@ class ExplorerPlanner:
         clear = (sin_ & ~blocked.gather(1, sidx)).all(-1)
         visible = clear & (d_goal < self._offsets[0, -1, 0])
         carrot = torch.where(visible[:, None], goal, carrot)
-        return pursue(env, carrot, visible, self.speed, self.yaw_gain)
+        action, _ = pursue(env, carrot, visible, self.speed, self.yaw_gain)
+        return action

@@ -173,16 +173,18 @@ def pursue(
     hold_radius: float | None = None,
     turn: torch.Tensor | None = None,
     behind: float = 2.5,
-):
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Pure pursuit of tile-frame points ``carrot (N, 2)`` from the env's true base pose:
     turn toward the carrot and walk when aligned. Where ``final (N,)`` (the carrot is the goal
     itself): with ``hold_radius`` None, nearer than ``final_radius`` P control on the goal
     position and heading at once; with ``hold_radius``, pursuit down to the goal position and
     P control (position held, heading turned) only nearer than ``hold_radius``.
 
-    Returns ``(N, 3)`` raw twists within each env's ``a_max``; with ``turn (N,)`` (the
-    committed turn direction, +-1 or 0 for none), ``(action, new turn)``: a carrot more than
-    ``behind`` rad behind is turned to the committed side."""
+    ``turn (N,)``: the committed turn direction (+-1, 0 for none; None: none anywhere); a
+    carrot more than ``behind`` rad behind is turned to the committed side.
+
+    Returns ``(action, turn)``: ``(N, 3)`` raw twists within each env's ``a_max`` and the
+    direction each env turns now (the next step's ``turn``)."""
     xy = env.world.to_tile(env.tile, env.base_pos_w[:, :2])
     yaw = env.base_yaw
     delta = carrot - xy
@@ -193,7 +195,6 @@ def pursue(
     if turn is not None:
         flip = (bearing.abs() > behind) & (turn != 0) & (torch.sign(bearing) != turn)
         bearing = torch.where(flip, turn * bearing.abs(), bearing)
-        turn = torch.sign(bearing)
     align = torch.clamp(torch.cos(bearing), min=0.0).square().square()
     vx = speed * align * torch.clamp(dist / 0.8, max=1.0)
     vy = (0.8 * dy).clamp(-0.3, 0.3) * align
@@ -204,8 +205,7 @@ def pursue(
     vy = torch.where(near, (1.5 * dy).clamp(-0.3, 0.3), vy)
     wz = torch.where(near, 1.5 * heading_err, wz)
     action = torch.stack([vx, vy, wz], dim=-1)
-    action = torch.maximum(torch.minimum(action, env.a_max), -env.a_max)
-    return action if turn is None else (action, turn)
+    return torch.maximum(torch.minimum(action, env.a_max), -env.a_max), torch.sign(bearing)
 
 
 class ExcitationDriver:
