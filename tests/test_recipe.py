@@ -11,7 +11,7 @@ from guide.config.base import to_dict
 from guide.config.rl import DaggerConfig, EstimatorConfig, get_train_config
 from guide.envs import make_env
 from guide.rl.checkpoint import load_checkpoint
-from guide.rl.dagger import DaggerTrainer, actor_parameters
+from guide.rl.dagger import DaggerTrainer, actor_parameters, collision_weights
 from guide.rl.estimator import EstimatorTrainer, estimator_parameters
 from guide.workflows.factory import build_model
 from guide.workflows.recipe import run_recipe, stage_env_config
@@ -144,6 +144,48 @@ def test_dagger_does_not_touch_the_critic_and_fits_the_labels():
     for n, p in tr.model.critic.named_parameters():
         assert torch.equal(critic[n], p), n
     assert len(actor_parameters(tr.model)) > 0
+
+
+def test_collision_weights_cover_the_steps_before_a_contact_in_the_same_episode():
+    collided = torch.tensor([0, 0, 0, 1, 0, 0, 0, 1], dtype=torch.bool)[:, None]
+    done = torch.tensor([0, 0, 0, 0, 1, 0, 0, 0], dtype=torch.bool)[:, None]
+    w = collision_weights(collided, done, horizon=2, weight=3.0)[:, 0]
+    # steps 2, 3 lead into the contact at 3; step 4 ends the episode; 6, 7 lead into 7
+    assert w.tolist() == [1.0, 1.0, 4.0, 4.0, 1.0, 1.0, 4.0, 4.0]
+    assert collision_weights(collided, done, horizon=1, weight=3.0)[:, 0].tolist() == [
+        1.0, 1.0, 1.0, 4.0, 1.0, 1.0, 1.0, 4.0
+    ]  # fmt: skip
+
+
+def test_dagger_weights_the_steps_before_a_collision():
+    cfg = _cfg(dagger=dataclasses.replace(DAG, collision_weight=4.0, collision_horizon=3))
+    tr = _dagger(cfg)
+    real_step, steps = tr.env.step, []
+
+    def step(action):  # env 1 touches an obstacle at step 4 of the rollout
+        out = real_step(action)
+        hit = torch.zeros(tr.env.num_envs)
+        hit[1] = float(len(steps) == 4)
+        out[4]["terms"]["collision"] = hit
+        steps.append(bool(tr.env.last_collided.any()))
+        return out
+
+    tr.env.step = step
+    tr.collect()
+    roll = tr.buffer[-1]
+    assert not any(steps)  # no contact of its own: the weights below come from the one above
+    assert roll["weight"][:, 1].tolist() == [1.0, 1.0, 5.0, 5.0, 5.0, 1.0]
+    assert bool((roll["weight"][:, 0] == 1.0).all())
+    # the imitation loss is the weighted mean of the per-step errors
+    ids = torch.arange(tr.env.num_envs)
+    loss_w = tr._loss(roll, ids)[1]["loss/imitation"]
+    loss_1 = tr._loss({**roll, "weight": torch.ones_like(roll["weight"])}, ids)[1]["loss/imitation"]
+    obs = {k: v.float() for k, v in roll["obs"].items()}
+    obs["depth_seq"] = roll["depth_seq"].float()
+    ev = tr.model.evaluate(obs, roll["state0"], roll["done_prev"], roll["labels"], values=False)
+    err = ((ev.mean - roll["labels"]).square() * tr.weights).sum(-1)
+    torch.testing.assert_close(loss_1, err.mean())
+    torch.testing.assert_close(loss_w, (err * roll["weight"]).sum() / roll["weight"].sum())
 
 
 def test_compact_depth_replay_equals_the_full_windows():

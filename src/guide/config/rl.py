@@ -226,15 +226,26 @@ class DaggerConfig:
     """Weight of the anchor loss next to the imitation loss."""
     action_weights: tuple[float, float, float] = (1.0, 2.0, 1.0)
     """Weights of the squared imitation error per action axis (vx, vy, wz)."""
+    collision_weight: float = 0.0
+    """Extra weight of the imitation error at the steps that lead into a collision: a step's
+    weight is ``1 + collision_weight`` when its env collides within ``collision_horizon`` steps
+    of it in the same episode (contact steps included), else 1; the loss is the weighted mean.
+    0: every step weighs the same."""
+    collision_horizon: int = 10
+    """... within this many policy steps [steps]."""
 
     def __post_init__(self) -> None:
-        for name in ("num_steps", "buffer_rollouts", "updates_per_iteration", "num_mini_batches"):
+        names = ("num_steps", "buffer_rollouts", "updates_per_iteration", "num_mini_batches",
+                 "collision_horizon")  # fmt: skip
+        for name in names:
             if getattr(self, name) < 1:
                 raise ConfigError(f"dagger.{name} must be >= 1; got {getattr(self, name)}")
         if self.teacher not in ("field", "explorer"):
             raise ConfigError(f"dagger.teacher must be 'field' or 'explorer'; got {self.teacher!r}")
         if not (0.0 <= self.beta_end <= 1.0 and 0.0 <= self.beta_start <= 1.0):
             raise ConfigError("dagger.beta_start and beta_end must be in [0, 1]")
+        if self.collision_weight < 0:
+            raise ConfigError(f"dagger.collision_weight must be >= 0; got {self.collision_weight}")
         if self.iterations < 0 or self.learning_rate <= 0 or len(self.action_weights) != 3:
             raise ConfigError(
                 "dagger.iterations >= 0, learning_rate > 0 and 3 action_weights needed"

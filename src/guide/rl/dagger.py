@@ -7,7 +7,9 @@ and the student's otherwise, and the teacher's action is stored as the label eit
 (DAgger: the teacher labels the student's state distribution). The update replays whole
 recurrent sequences as PPO does, from the stored initial recurrent state, with the depth kept
 compact (one frame per step) and in float16, and minimises the weighted squared error of the
-student's mean action to the label plus ``estimation_coef`` times the anchor loss. The last
+student's mean action to the label (steps that lead into a collision weighted up by
+``collision_weight``, :func:`collision_weights`) plus ``estimation_coef`` times the anchor
+loss. The last
 ``buffer_rollouts`` rollouts form the aggregated data set; each iteration takes
 ``updates_per_iteration`` gradient steps on mini-batches drawn from it. The critics are not
 touched.
@@ -28,7 +30,7 @@ from guide.contracts import ACTOR_KEYS, TARGET_KEYS
 from guide.rl.estimator import anchor_errors
 from guide.rl.stage import StageTrainer
 
-__all__ = ["DAGGER_KEYS", "DaggerTrainer", "actor_parameters", "make_teacher"]
+__all__ = ["DAGGER_KEYS", "DaggerTrainer", "actor_parameters", "collision_weights", "make_teacher"]
 
 DAGGER_KEYS = tuple(k for k in ACTOR_KEYS if k != "depth") + TARGET_KEYS
 """Observation keys stored per step: the actor's inputs but depth (stored apart, compact) and
@@ -39,6 +41,26 @@ def actor_parameters(model: nn.Module) -> list[nn.Parameter]:
     """Every parameter outside the critic (encoders, anchor heads, GRUs, actor, log_std)."""
     critic = {id(p) for p in model.critic.parameters()}
     return [p for p in model.parameters() if id(p) not in critic]
+
+
+def collision_weights(
+    collided: torch.Tensor, done: torch.Tensor, horizon: int, weight: float
+) -> torch.Tensor:
+    """``(T, N)`` imitation weights of a rollout: ``1 + weight`` at the steps whose env collides
+    within ``horizon`` steps (the step itself included) before its episode ends, else 1.
+
+    ``collided[t]``: step ``t`` ended in contact; ``done[t]``: the episode ended with step
+    ``t`` (step ``t + 1`` is another episode's). Contacts after the rollout's last step are
+    unknown: the last steps count only the contacts inside the rollout."""
+    t_len = collided.shape[0]
+    inf = torch.full_like(collided[0], t_len + horizon, dtype=torch.long)
+    ahead = torch.empty(collided.shape, dtype=torch.long, device=collided.device)
+    nxt = inf
+    for t in range(t_len - 1, -1, -1):
+        later = torch.where(done[t], inf, nxt + 1)
+        ahead[t] = torch.where(collided[t], torch.zeros_like(later), later)
+        nxt = ahead[t]
+    return 1.0 + weight * (ahead < horizon).float()
 
 
 def make_teacher(name: str, env: Any):
@@ -128,12 +150,15 @@ class DaggerTrainer(StageTrainer):
             "depth_seq": torch.empty((nf - 1 + t_len, n, *depth.shape[2:]), device=dev, dtype=half),
             "labels": torch.empty((t_len, n, 3), device=dev),
             "done_prev": torch.empty((t_len, n), dtype=torch.bool, device=dev),
+            "weight": torch.ones((t_len, n), device=dev),
             "state0": {k: v.clone() for k, v in self.state.items()},
         }
         roll["depth_seq"][:nf] = depth.transpose(0, 1)
         beta = self.beta
         stats: dict[str, float] = {}
         episodes: dict[str, list[torch.Tensor]] = {}
+        collided = torch.zeros((t_len, n), dtype=torch.bool, device=dev)
+        ended = torch.zeros((t_len, n), dtype=torch.bool, device=dev)
         for t in range(t_len):
             obs = self.obs
             for k in DAGGER_KEYS:
@@ -156,6 +181,9 @@ class DaggerTrainer(StageTrainer):
             ) / t_len
             self.obs, _, term, trunc, extras = env.step(action)
             done = term | trunc
+            hit = extras["terms"].get("collision")
+            collided[t] = env.last_collided if hit is None else env.last_collided | (hit != 0)
+            ended[t] = done
             for k, v in extras.get("episode", {}).items():
                 if v.numel():
                     episodes.setdefault(k, []).append(v.float())
@@ -163,7 +191,11 @@ class DaggerTrainer(StageTrainer):
             if hasattr(self.teacher, "reset"):
                 self.teacher.reset(done)
             self.last_done = done
+        if c.collision_weight > 0:
+            roll["weight"] = collision_weights(collided, ended, c.collision_horizon,
+                                               c.collision_weight)  # fmt: skip
         self.buffer.append(roll)
+        stats["dagger/collision_steps"] = float(collided.float().mean())
         for k in ("success", "collided", "final_distance", "level"):
             if k in episodes:
                 stats[f"episode/{k}"] = float(torch.cat(episodes[k]).mean())
@@ -180,7 +212,9 @@ class DaggerTrainer(StageTrainer):
         ev = self.model.evaluate(
             obs, state0, roll["done_prev"].index_select(1, ids), labels, values=False
         )
-        imitation = ((ev.mean - labels).square() * self.weights).sum(-1).mean()
+        err = ((ev.mean - labels).square() * self.weights).sum(-1)
+        w = roll["weight"].index_select(1, ids) if "weight" in roll else torch.ones_like(err)
+        imitation = (err * w).sum() / w.sum()
         est = self.model.estimation_loss(ev.anchors, obs)
         loss = imitation + self.cfg.estimation_coef * est
         return loss, {"loss/imitation": imitation.detach(), "loss/estimation": est.detach()}
