@@ -58,12 +58,6 @@ def test_field_teacher_walks_to_the_goal_before_turning_to_its_heading():
     assert first[0] > 0.3 and abs(float(first[2])) < 0.05  # walks straight at it
     both = FieldTeacher(env, hold_radius=None)()[0]
     assert both[2] > 0.5  # the explorer's approach turns at once
-    # the goal 0.4 m to the left: a lateral step and a gentle turn, not a turn in place
-    env = _fixed_env((3.0, 6.0, 0.0), (3.0, 6.4, 0.0))
-    side = FieldTeacher(env)()[0]
-    assert side[1] > 0.25 and abs(float(side[0])) < 0.05 and 0.0 < side[2] <= 0.5 + 1e-6
-    pursuit = FieldTeacher(env, final_radius=0.12)()[0]  # pursuit down to the hold radius
-    assert pursuit[2] > 0.5 and pursuit[2] > side[2] and abs(float(pursuit[0])) < 0.05
     # within the hold radius: the position held, the heading turned
     env = _fixed_env((3.0, 6.0, 0.0), (3.08, 6.0, math.pi / 2))
     near = FieldTeacher(env)()[0]

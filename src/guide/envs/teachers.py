@@ -38,11 +38,10 @@ class FieldTeacher:
         clearance: clearance from obstacles a ray keeps [m] where the base has it (less where
             the base is already closer, never less than the field's footprint radius).
         final_radius: within this distance of a visible goal, the final approach starts [m].
-        hold_radius: the final approach steps to the goal's position first (forward, lateral
-            and backward steps toward it, turning only a little its way) and turns to the
-            goal's heading only within this distance, holding the position; None: position
-            and heading at once, from ``final_radius`` on (the explorer's approach).
-            ``final_radius == hold_radius``: pure pursuit down to the hold radius.
+        hold_radius: the final approach walks to the goal's position first (pursuit, as far
+            away) and turns to the goal's heading only within this distance, holding the
+            position; None: position and heading at once, from ``final_radius`` on (the
+            explorer's approach, which needs lateral steps).
         behind: with the carrot more than this far behind the heading [rad], keep turning the
             way the env last turned (no flip-flop at +-pi); the direction is per-episode state
             (:meth:`reset`, :meth:`state_dict`).
@@ -178,10 +177,8 @@ def pursue(
     """Pure pursuit of tile-frame points ``carrot (N, 2)`` from the env's true base pose:
     turn toward the carrot and walk when aligned. Where ``final (N,)`` (the carrot is the goal
     itself): with ``hold_radius`` None, nearer than ``final_radius`` P control on the goal
-    position and heading at once; with ``hold_radius``, nearer than ``final_radius`` P control
-    on the position alone (holonomic steps, a turn of at most 0.5 rad/s its way: a smooth
-    function of where the goal is, no turn in place at the limit) and nearer than
-    ``hold_radius`` P control on the heading with the position held.
+    position and heading at once; with ``hold_radius``, pursuit down to the goal position and
+    P control (position held, heading turned) only nearer than ``hold_radius``.
 
     ``turn (N,)``: the committed turn direction (+-1, 0 for none; None: none anywhere); a
     carrot more than ``behind`` rad behind is turned to the committed side.
@@ -202,11 +199,6 @@ def pursue(
     vx = speed * align * torch.clamp(dist / 0.8, max=1.0)
     vy = (0.8 * dy).clamp(-0.3, 0.3) * align
     wz = yaw_gain * bearing
-    if hold_radius is not None:
-        step = final & (dist < final_radius)
-        vx = torch.where(step, (1.5 * dx).clamp(-0.3, 0.6), vx)
-        vy = torch.where(step, (1.5 * dy).clamp(-0.3, 0.3), vy)
-        wz = torch.where(step, (yaw_gain * 0.5 * torch.sin(bearing)).clamp(-0.5, 0.5), wz)
     near = final & (dist < (final_radius if hold_radius is None else hold_radius))
     heading_err = wrap_angle(env.goal_l[:, 2] - yaw)
     vx = torch.where(near, (1.5 * dx).clamp(-0.4, 0.4), vx)
