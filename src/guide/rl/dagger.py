@@ -9,10 +9,9 @@ recurrent sequences as PPO does, from the stored initial recurrent state, with t
 compact (one frame per step) and in float16, and minimises the weighted squared error of the
 student's mean action to the label (steps that lead into a collision weighted up by
 ``collision_weight``, :func:`collision_weights`) plus ``estimation_coef`` times the anchor
-loss. The last
-``buffer_rollouts`` rollouts form the aggregated data set; each iteration takes
-``updates_per_iteration`` gradient steps on mini-batches drawn from it. The critics are not
-touched.
+loss. The last ``buffer_rollouts`` rollouts form the aggregated data set; each iteration
+takes ``updates_per_iteration`` gradient steps on mini-batches drawn from it. The critics are
+not touched.
 """
 
 from __future__ import annotations
