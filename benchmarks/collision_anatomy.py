@@ -20,15 +20,11 @@ Example::
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
 
-from guide.config.eval import EvalConfig
 from guide.envs.teachers import FieldTeacher
-from guide.eval.runner import evaluate_setting
-from guide.workflows.evaluate import controller_factory
+from recorded_episodes import episode_parser, run_recorded
 
 PULSE_STEPS = 20
 """``--handover pulse``: teacher steps after each contact (2 s at 10 Hz)."""
@@ -112,33 +108,21 @@ def _q(a: np.ndarray) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--setting", default="cluttered-easy")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--layouts", type=int, default=10)
-    p.add_argument("--seed", type=int, default=3)
+    p = episode_parser(__doc__, episodes=100, layouts=10)
     p.add_argument("--handover", choices=("none", "first", "pulse"), default="none")
-    p.add_argument("--device", default="cpu")
     args = p.parse_args(argv)
-    factory, env_cfg, _ = controller_factory(args.checkpoint, None, args.device, True, args.seed)
-    rows: list = []
-    dt = {}
 
-    def recording(env):
-        dt["step"] = env.step_dt
-        return Recorder(factory(env), env, rows, args.handover)
+    def recording(policy, env, rows):
+        return Recorder(policy, env, rows, args.handover)
 
-    cfg = EvalConfig(episodes=args.episodes, layouts=args.layouts, seed=args.seed,
-                     num_envs=min(args.episodes, 100), deployment_mode=False)  # fmt: skip
-    metrics, log, _ = evaluate_setting(recording, args.setting, env_cfg, cfg, args.device)
-    eps = episodes(rows, dt["step"])
+    metrics, log, rows, dt = run_recorded(args, recording, num_envs=100)
+    eps = episodes(rows, dt)
     ok, hit = log["success"].astype(bool), log["collided"].astype(bool)
     print(f"{args.setting} (eval seed {args.seed}, handover {args.handover}): "
           f"SR {metrics['sr']:.1f} %, CR {metrics['cr']:.1f} %; CR of the successes "
           f"{100 * hit[ok].mean() if ok.any() else float('nan'):.0f} %, of the failures "
           f"{100 * hit[~ok].mean() if (~ok).any() else float('nan'):.0f} %")  # fmt: skip
-    f = first_contacts(eps, dt["step"])
+    f = first_contacts(eps, dt)
     print(f"first contact of the {len(f)} collided episodes (10th / 50th / 90th percentile):")
     print(
         f"  time s {_q(f[:, 0])}; distance to the goal m {_q(f[:, 1])} "

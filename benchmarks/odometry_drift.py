@@ -23,15 +23,11 @@ Example::
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
 
-from guide.config.eval import EvalConfig
 from guide.contracts import PROPRIO_SLICES
-from guide.eval.runner import evaluate_setting
-from guide.workflows.evaluate import controller_factory
+from recorded_episodes import episode_parser, run_recorded
 
 
 class Recorder:
@@ -98,29 +94,15 @@ def episode_errors(rows: list, dt: float) -> dict[int, dict[str, tuple[float, fl
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--setting", default="cluttered-easy")
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--layouts", type=int, default=5)
-    p.add_argument("--seed", type=int, default=3)
-    p.add_argument("--device", default="cpu")
-    args = p.parse_args(argv)
-    factory, env_cfg, _ = controller_factory(args.checkpoint, None, args.device, True, args.seed)
-    rows: list = []
-    dt = {}
+    args = episode_parser(__doc__, episodes=50, layouts=5).parse_args(argv)
 
-    def recording(env):
-        policy = factory(env)
+    def recording(policy, env, rows):
         if "pose" not in policy.state:
             raise SystemExit(f"{args.checkpoint} has no odometry prior (network.odometry_prior)")
-        dt["step"] = env.step_dt
         return Recorder(policy, env, rows)
 
-    cfg = EvalConfig(episodes=args.episodes, layouts=args.layouts, seed=args.seed,
-                     num_envs=min(args.episodes, 50), deployment_mode=False)  # fmt: skip
-    metrics, log, _ = evaluate_setting(recording, args.setting, env_cfg, cfg, args.device)
-    errors = episode_errors(rows, dt["step"])
+    metrics, log, rows, dt = run_recorded(args, recording, num_envs=50)
+    errors = episode_errors(rows, dt)
     success = log["success"]
     print(f"{args.setting}: SR {metrics['sr']:.1f} %, {len(errors)} episodes (eval seed {args.seed})")
     print(f"{'estimate':15s} {'mean m':>7s} {'final m':>8s} {'final, successes':>17s} {'final, failures':>16s}")

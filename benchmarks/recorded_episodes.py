@@ -1,0 +1,48 @@
+"""What the diagnostics here share: a checkpoint drives fixed benchmark episodes (as ``guide
+eval`` does, deterministic) through a recording wrapper of its controller.
+
+``episode_parser`` gives the common command line (checkpoint, setting, episodes, layouts,
+seed, device); ``run_recorded`` plays the episodes with ``wrap(policy, env, rows)`` around the
+checkpoint's controller, the wrapper appending what it records to ``rows``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from typing import Any
+
+from guide.config.eval import EvalConfig
+from guide.eval.runner import evaluate_setting
+from guide.workflows.evaluate import controller_factory
+
+
+def episode_parser(doc: str, episodes: int, layouts: int) -> argparse.ArgumentParser:
+    """The shared arguments, the description from ``doc``'s first paragraph."""
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--setting", default="cluttered-easy")
+    p.add_argument("--episodes", type=int, default=episodes)
+    p.add_argument("--layouts", type=int, default=layouts)
+    p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--device", default="cpu")
+    return p
+
+
+def run_recorded(
+    args: argparse.Namespace, wrap: Callable[[Any, Any, list], Any], num_envs: int
+) -> tuple[dict, dict, list, float]:
+    """``(metrics, episode log, rows, step_dt)`` of the setting's episodes, ``num_envs`` at a
+    time, driven by ``wrap(policy, env, rows)``."""
+    factory, env_cfg, _ = controller_factory(args.checkpoint, None, args.device, True, args.seed)
+    rows: list = []
+    dt: dict[str, float] = {}
+
+    def recording(env):
+        dt["step"] = env.step_dt
+        return wrap(factory(env), env, rows)
+
+    cfg = EvalConfig(episodes=args.episodes, layouts=args.layouts, seed=args.seed,
+                     num_envs=min(args.episodes, num_envs), deployment_mode=False)  # fmt: skip
+    metrics, log, _ = evaluate_setting(recording, args.setting, env_cfg, cfg, args.device)
+    return metrics, log, rows, dt["step"]
