@@ -89,17 +89,6 @@ def test_a_finished_run_can_be_scored_and_committed(tmp_path):
     assert msg.startswith("models: smoke-full scores")
 
 
-def test_demo_trains_the_preset_with_the_command_odometry_prior(tmp_path):
-    from guide.config.rl import get_train_config
-    from guide.workflows.demo import DemoConfig, train_config
-
-    assert get_train_config("cpu").network.odometry_velocity == "head"
-    tcfg = train_config(DemoConfig(minutes=12.0), tmp_path)
-    assert tcfg.network.odometry_velocity == "command" and tcfg.dagger.beta_time_fraction == 0.5
-    kept = train_config(DemoConfig(minutes=12.0, odometry_velocity=""), tmp_path)
-    assert kept.network.odometry_velocity == "head"
-
-
 def test_demo_reports_the_shipped_checkpoint_beside_its_own_run(tmp_path):
     from guide.cli.train import main as train_main
     from guide.workflows.demo import DemoConfig, run_demo

@@ -76,19 +76,15 @@ class DemoConfig:
     beta_time_fraction: float = 0.5
     """DAgger's teacher share decays over this fraction of the stage's (short) budget: the
     preset's 150 iterations are half of its 75 minutes, but few iterations of a short demo."""
-    odometry_velocity: str = "command"
-    """What the demo's odometry prior integrates (``network.odometry_velocity``, where the
-    preset has the prior): the executed command by default, since a fresh velocity head is
-    still untrained for most of a 12-minute run (docs/training.md); ``""`` = the preset's."""
 
 
-def train_config(cfg: DemoConfig, out: Path):
-    """The ``TrainConfig`` the demo trains: the preset's recipe for ``cfg.minutes`` in total
-    (split over its stages by :func:`~guide.workflows.recipe.with_time_budget`) with the demo's
-    DAgger schedule and odometry prior, writing into ``out / "run"``."""
+def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
+    """Train the preset's recipe for ``cfg.minutes`` in total (split over its stages by
+    :func:`~guide.workflows.recipe.with_time_budget`); returns the final checkpoint and the
+    per-iteration statistics of every stage (each row tagged with its ``stage``)."""
     from guide.config.base import override
     from guide.config.rl import get_train_config
-    from guide.workflows.recipe import with_time_budget
+    from guide.workflows.recipe import run_recipe, with_time_budget
 
     tcfg = with_time_budget(get_train_config(cfg.preset), cfg.minutes)
     overrides: dict[str, Any] = {
@@ -103,17 +99,7 @@ def train_config(cfg: DemoConfig, out: Path):
         overrides["runner.num_envs"] = cfg.num_envs
     if "dagger" in tcfg.stages:
         overrides["dagger.beta_time_fraction"] = cfg.beta_time_fraction
-    if cfg.odometry_velocity and tcfg.network.odometry_prior:
-        overrides["network.odometry_velocity"] = cfg.odometry_velocity
-    return override(tcfg, overrides)
-
-
-def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
-    """Train :func:`train_config`; returns the final checkpoint and the per-iteration
-    statistics of every stage (each row tagged with its ``stage``)."""
-    from guide.workflows.recipe import run_recipe
-
-    tcfg = train_config(cfg, out)
+    tcfg = override(tcfg, overrides)
     device = torch.device(tcfg.runner.device if torch.cuda.is_available() else "cpu")
     result = run_recipe(tcfg, out / "run", device)
     history = [{**row, "stage": stage} for stage, rows in result.history.items() for row in rows]
