@@ -149,7 +149,6 @@ class DaggerTrainer(StageTrainer):
             "depth_seq": torch.empty((nf - 1 + t_len, n, *depth.shape[2:]), device=dev, dtype=half),
             "labels": torch.empty((t_len, n, 3), device=dev),
             "done_prev": torch.empty((t_len, n), dtype=torch.bool, device=dev),
-            "weight": torch.ones((t_len, n), device=dev),
             "state0": {k: v.clone() for k, v in self.state.items()},
         }
         roll["depth_seq"][:nf] = depth.transpose(0, 1)
@@ -157,7 +156,6 @@ class DaggerTrainer(StageTrainer):
         stats: dict[str, float] = {}
         episodes: dict[str, list[torch.Tensor]] = {}
         collided = torch.zeros((t_len, n), dtype=torch.bool, device=dev)
-        ended = torch.zeros((t_len, n), dtype=torch.bool, device=dev)
         for t in range(t_len):
             obs = self.obs
             for k in DAGGER_KEYS:
@@ -182,7 +180,6 @@ class DaggerTrainer(StageTrainer):
             done = term | trunc
             hit = extras["terms"].get("collision")
             collided[t] = env.last_collided if hit is None else env.last_collided | (hit != 0)
-            ended[t] = done
             for k, v in extras.get("episode", {}).items():
                 if v.numel():
                     episodes.setdefault(k, []).append(v.float())
@@ -190,9 +187,8 @@ class DaggerTrainer(StageTrainer):
             if hasattr(self.teacher, "reset"):
                 self.teacher.reset(done)
             self.last_done = done
-        if c.collision_weight > 0:
-            roll["weight"] = collision_weights(collided, ended, c.collision_horizon,
-                                               c.collision_weight)  # fmt: skip
+        ended = torch.cat([roll["done_prev"][1:], self.last_done[None]])  # step t ended its episode
+        roll["weight"] = collision_weights(collided, ended, c.collision_horizon, c.collision_weight)
         self.buffer.append(roll)
         stats["dagger/collision_steps"] = float(collided.float().mean())
         for k in ("success", "collided", "final_distance", "level"):
