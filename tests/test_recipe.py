@@ -133,6 +133,13 @@ def test_dagger_labels_come_from_the_teacher_at_the_students_states():
         torch.testing.assert_close(pos, positions[t])  # labelled where the student stood
 
 
+def test_dagger_builds_the_field_teacher_with_the_configured_rules():
+    tr = _dagger(_cfg())
+    assert (tr.teacher.hold_radius, tr.teacher.behind) == (0.12, 2.5)
+    old = _dagger(_cfg(dagger=dataclasses.replace(DAG, teacher_hold_radius=0.0, teacher_behind=4.0)))
+    assert old.teacher.hold_radius is None and old.teacher.behind == 4.0
+
+
 def test_dagger_does_not_touch_the_critic_and_fits_the_labels():
     tr = _dagger(_cfg(dagger=dataclasses.replace(DAG, learning_rate=3e-3)))
     critic = {n: p.detach().clone() for n, p in tr.model.critic.named_parameters()}
@@ -228,6 +235,23 @@ def test_ppo_stage_starts_from_the_warm_start_weights_with_the_critic_warm_up(tm
             assert torch.equal(v, dagger["model"][name]), name
     assert any(not torch.equal(v, dagger["model"][n]) for n, v in ppo["model"].items()
                if n.startswith("critic."))  # fmt: skip
+
+
+def test_ppo_with_the_estimator_frozen_moves_the_actor_only(tmp_path):
+    cfg = _cfg(stages=("dagger", "ppo"),
+               ppo=dataclasses.replace(SMOKE.ppo, freeze_estimator=True),
+               runner=dataclasses.replace(SMOKE.runner, iterations=1))  # fmt: skip
+    run_recipe(cfg, tmp_path)
+    dagger = load_checkpoint(tmp_path / "dagger.pt")["model"]
+    ppo = load_checkpoint(tmp_path / "last.pt")["model"]
+    env = make_env(cfg.env, num_envs=1, seed=0)
+    model = _model(cfg, env)
+    names = {id(p): n for n, p in model.named_parameters()}
+    frozen = {names[id(p)] for p in estimator_parameters(model)}
+    assert frozen and all(torch.equal(ppo[n], dagger[n]) for n in frozen)
+    moved = [n for n in names.values() if n not in frozen and not n.startswith("critic.")
+             and n != "log_std" and not torch.equal(ppo[n], dagger[n])]  # fmt: skip
+    assert moved  # the policy gradient reached the rest of the actor
 
 
 def test_recipe_resume_skips_complete_stages(tmp_path):

@@ -75,6 +75,10 @@ class PPOConfig:
     warm_start_std: float = 0.2
     """Action standard deviation [m/s, rad/s] the policy starts the PPO stage with after a
     warm start (an imitation stage leaves ``log_std`` untrained)."""
+    freeze_estimator: bool = False
+    """Leave the spatial-anchor estimator (proprio encoder, its GRU, the anchor heads) as the
+    warm start left it: neither the policy gradient nor the anchor loss moves it (30 minutes
+    of PPO from the DAgger warm start degraded its target estimate 0.22 -> 0.35 m)."""
 
     def __post_init__(self) -> None:
         positive = ("num_steps", "num_epochs", "num_mini_batches")
@@ -208,6 +212,13 @@ class DaggerConfig:
     beta_time_fraction: float = 0.0
     """... or, when > 0 and the stage has a time budget, over this fraction of it (a schedule
     that fits any budget: the demo's minutes as well as hours)."""
+    teacher_hold_radius: float = 0.12
+    """The field teacher's final approach walks to the goal's position and turns to its
+    heading only within this distance [m]; 0: position and heading at once from 0.6 m, with
+    lateral steps (the rule before 2026-12-17)."""
+    teacher_behind: float = 2.5
+    """The field teacher keeps its last turn direction while the carrot is more than this far
+    behind [rad]; >= pi: no commitment (the rule before 2026-12-17)."""
     student_noise: float = 0.1
     """Std of Gaussian noise added to the student's executed action [m/s, rad/s]."""
     buffer_rollouts: int = 32
@@ -244,6 +255,8 @@ class DaggerConfig:
             raise ConfigError(f"dagger.teacher must be 'field' or 'explorer'; got {self.teacher!r}")
         if not (0.0 <= self.beta_end <= 1.0 and 0.0 <= self.beta_start <= 1.0):
             raise ConfigError("dagger.beta_start and beta_end must be in [0, 1]")
+        if self.teacher_hold_radius < 0 or self.teacher_behind <= 0:
+            raise ConfigError("dagger.teacher_hold_radius >= 0 and teacher_behind > 0 needed")
         if self.collision_weight < 0:
             raise ConfigError(f"dagger.collision_weight must be >= 0; got {self.collision_weight}")
         if self.iterations < 0 or self.learning_rate <= 0 or len(self.action_weights) != 3:

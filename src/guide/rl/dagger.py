@@ -62,13 +62,15 @@ def collision_weights(
     return 1.0 + weight * (ahead < horizon).float()
 
 
-def make_teacher(name: str, env: Any):
+def make_teacher(name: str, env: Any, hold_radius: float = 0.12, behind: float = 2.5):
     """The teacher ``name`` (``"field"`` or ``"explorer"``) for ``env``: a callable giving
-    ``(N, 3)`` raw twists, with ``reset(done)`` where it keeps per-episode state."""
+    ``(N, 3)`` raw twists, with ``reset(done)`` where it keeps per-episode state. The field
+    teacher's final-approach and turn rules: ``DaggerConfig.teacher_hold_radius`` (0: none)
+    and ``teacher_behind``."""
     if name == "field":
         from guide.envs.teachers import FieldTeacher
 
-        return FieldTeacher(env)
+        return FieldTeacher(env, hold_radius=hold_radius or None, behind=behind)
     if name == "explorer":
         from guide.envs.explorer import ExplorerPlanner
 
@@ -98,7 +100,7 @@ class DaggerTrainer(StageTrainer):
         self.batch_gen = torch.Generator().manual_seed(self.seed * 1000 + 51)
         self.mix_gen = torch.Generator(device=self.device).manual_seed(self.seed * 1000 + 53)
         self.generators = {"minibatch": self.batch_gen, "mix": self.mix_gen}
-        self.teacher = make_teacher(cfg.teacher, env)
+        self.teacher = make_teacher(cfg.teacher, env, cfg.teacher_hold_radius, cfg.teacher_behind)
         self.weights = torch.tensor(cfg.action_weights, device=self.device)
         self.buffer: collections.deque = collections.deque(maxlen=cfg.buffer_rollouts)
         self.obs = env.reset()

@@ -76,13 +76,16 @@ class DemoConfig:
     beta_time_fraction: float = 0.5
     """DAgger's teacher share decays over this fraction of the stage's (short) budget: the
     preset's 150 iterations are half of its 75 minutes, but few iterations of a short demo."""
+    set: tuple[str, ...] = ()
+    """``KEY=VALUE`` overrides of the training config (``--set dagger.learning_rate=1e-3``),
+    applied last."""
 
 
 def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
     """Train the preset's recipe for ``cfg.minutes`` in total (split over its stages by
     :func:`~guide.workflows.recipe.with_time_budget`); returns the final checkpoint and the
     per-iteration statistics of every stage (each row tagged with its ``stage``)."""
-    from guide.config.base import override
+    from guide.config.base import override, parse_overrides
     from guide.config.rl import get_train_config
     from guide.workflows.recipe import run_recipe, with_time_budget
 
@@ -99,7 +102,7 @@ def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
         overrides["runner.num_envs"] = cfg.num_envs
     if "dagger" in tcfg.stages:
         overrides["dagger.beta_time_fraction"] = cfg.beta_time_fraction
-    tcfg = override(tcfg, overrides)
+    tcfg = override(tcfg, {**overrides, **parse_overrides(cfg.set)})
     device = torch.device(tcfg.runner.device if torch.cuda.is_available() else "cpu")
     result = run_recipe(tcfg, out / "run", device)
     history = [{**row, "stage": stage} for stage, rows in result.history.items() for row in rows]
