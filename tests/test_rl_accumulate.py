@@ -113,6 +113,16 @@ def test_demo_reports_the_shipped_checkpoint_beside_its_own_run(tmp_path):
     assert any("shipped" in row for row in results)
 
 
+def test_the_demo_runs_the_cpu_recipe_without_its_ppo_stage_in_its_minutes(tmp_path):
+    from guide.workflows.demo import DemoConfig, train_config
+
+    cfg = train_config(DemoConfig(minutes=12.0), tmp_path)
+    assert cfg.stages == ("estimator", "dagger")
+    assert (cfg.estimator.max_time_s, cfg.dagger.max_time_s) == (120.0, 600.0)
+    own = train_config(DemoConfig(preset="cpu-ppo", minutes=2.0, set=("seed=3",)), tmp_path)
+    assert own.stages == ("ppo",) and own.runner.max_time_s == 120.0 and own.seed == 3
+
+
 def test_a_staged_round_continues_the_shipped_model_without_the_estimator(tmp_path):
     models = tmp_path / "models"
     kw = dict(models_dir=models, protocol=PROTOCOL, out=tmp_path / "runs", progress=False)

@@ -76,20 +76,28 @@ class DemoConfig:
     beta_time_fraction: float = 0.5
     """DAgger's teacher share decays over this fraction of the stage's (short) budget: the
     preset's 150 iterations are half of its 75 minutes, but few iterations of a short demo."""
+    stages: tuple[str, ...] = ("estimator", "dagger")
+    """The preset's stages the demo runs (a preset with none of them runs its own). The
+    ``cpu`` preset's ``ppo`` stage is left out: its share of 12 minutes (3) ends inside its
+    20-iteration critic warm-up, so it would not change the actor the demo evaluates; its
+    minutes go to the other stages."""
     set: tuple[str, ...] = ()
     """``KEY=VALUE`` overrides of the training config (``--set dagger.learning_rate=1e-3``),
-    applied last."""
+    applied last (``stages`` among them before the time budget is split over them)."""
 
 
-def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
-    """Train the preset's recipe for ``cfg.minutes`` in total (split over its stages by
-    :func:`~guide.workflows.recipe.with_time_budget`); returns the final checkpoint and the
-    per-iteration statistics of every stage (each row tagged with its ``stage``)."""
+def train_config(cfg: DemoConfig, out: Path):
+    """The ``TrainConfig`` of the demo's own run: the preset with ``cfg.stages``,
+    ``cfg.minutes`` split over them
+    (:func:`~guide.workflows.recipe.with_time_budget`), writing into ``out / "run"``."""
     from guide.config.base import override, parse_overrides
     from guide.config.rl import get_train_config
-    from guide.workflows.recipe import run_recipe, with_time_budget
+    from guide.workflows.recipe import with_time_budget
 
-    tcfg = with_time_budget(get_train_config(cfg.preset), cfg.minutes)
+    tcfg = get_train_config(cfg.preset)
+    stages = tuple(s for s in tcfg.stages if s in cfg.stages) or tcfg.stages
+    sets = parse_overrides(cfg.set)
+    tcfg = with_time_budget(override(tcfg, {"stages": stages, **sets}), cfg.minutes)
     overrides: dict[str, Any] = {
         "variant": cfg.variant,
         "seed": cfg.seed,
@@ -102,7 +110,15 @@ def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
         overrides["runner.num_envs"] = cfg.num_envs
     if "dagger" in tcfg.stages:
         overrides["dagger.beta_time_fraction"] = cfg.beta_time_fraction
-    tcfg = override(tcfg, {**overrides, **parse_overrides(cfg.set)})
+    return override(tcfg, {**overrides, **sets})
+
+
+def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
+    """Train :func:`train_config` for ``cfg.minutes`` in total; returns the final checkpoint
+    and the per-iteration statistics of every stage (each row tagged with its ``stage``)."""
+    from guide.workflows.recipe import run_recipe
+
+    tcfg = train_config(cfg, out)
     device = torch.device(tcfg.runner.device if torch.cuda.is_available() else "cpu")
     result = run_recipe(tcfg, out / "run", device)
     history = [{**row, "stage": stage} for stage, rows in result.history.items() for row in rows]
