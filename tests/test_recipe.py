@@ -140,6 +140,22 @@ def test_dagger_builds_the_field_teacher_with_the_configured_rules():
     assert old.teacher.hold_radius is None and old.teacher.behind == 4.0
 
 
+def test_dagger_teacher_commits_to_the_executed_turn_when_asked():
+    cfg = _cfg(dagger=dataclasses.replace(DAG, teacher_follows_student=True, beta_start=0.0,
+                                          beta_end=0.0, student_noise=0.0))  # fmt: skip
+    tr = _dagger(cfg)
+    followed = []
+    real = tr.teacher.follow
+    tr.teacher.follow = lambda a: (followed.append(a.clone()), real(a))
+    executed = []
+    real_step = tr.env.step
+    tr.env.step = lambda a: (executed.append(a.clone()), real_step(a))[1]
+    tr.collect()
+    assert len(followed) == DAG.num_steps
+    for f, e in zip(followed, executed):
+        torch.testing.assert_close(f, e)
+
+
 def test_dagger_does_not_touch_the_critic_and_fits_the_labels():
     tr = _dagger(_cfg(dagger=dataclasses.replace(DAG, learning_rate=3e-3)))
     critic = {n: p.detach().clone() for n, p in tr.model.critic.named_parameters()}

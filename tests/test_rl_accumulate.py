@@ -113,10 +113,11 @@ def test_demo_reports_the_shipped_checkpoint_beside_its_own_run(tmp_path):
     assert any("shipped" in row for row in results)
 
 
-def test_the_demo_runs_the_cpu_recipe_without_its_ppo_stage_in_its_minutes(tmp_path):
+def test_the_demo_runs_the_chosen_stages_of_the_recipe_in_its_minutes(tmp_path):
     from guide.workflows.demo import DemoConfig, train_config
 
-    cfg = train_config(DemoConfig(minutes=12.0), tmp_path)
+    assert train_config(DemoConfig(minutes=12.0), tmp_path).stages == ("estimator", "dagger", "ppo")
+    cfg = train_config(DemoConfig(minutes=12.0, stages=("estimator", "dagger")), tmp_path)
     assert cfg.stages == ("estimator", "dagger")
     assert (cfg.estimator.max_time_s, cfg.dagger.max_time_s) == (120.0, 600.0)
     own = train_config(DemoConfig(preset="cpu-ppo", minutes=2.0, set=("seed=3",)), tmp_path)

@@ -78,6 +78,16 @@ def test_field_teacher_keeps_its_turn_direction_when_the_carrot_is_behind():
     assert teacher.turn[0] == -1
 
 
+def test_field_teacher_follows_the_executed_turn_where_it_turned():
+    env = _fixed_env((6.0, 6.0, 0.0), (4.5, 6.01, 0.0))  # goal behind, a hair to the left
+    teacher = FieldTeacher(env)
+    teacher.follow(torch.tensor([[0.3, 0.0, -0.4]]))  # the student turned right
+    assert teacher.turn[0] == -1 and teacher()[0, 2] < 0
+    teacher.turn.fill_(-1.0)
+    teacher.follow(torch.tensor([[0.3, 0.0, 0.01]]))  # no turn to speak of: commitment kept
+    assert teacher.turn[0] == -1
+
+
 def test_excitation_driver_is_seeded_and_bounded():
     def actions(seed):
         env = make_env(SMOKE, num_envs=6, seed=0)

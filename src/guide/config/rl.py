@@ -219,6 +219,9 @@ class DaggerConfig:
     teacher_behind: float = 2.5
     """The field teacher keeps its last turn direction while the carrot is more than this far
     behind [rad]; >= pi: no commitment (the rule before 2026-12-17)."""
+    teacher_follows_student: bool = False
+    """The direction the field teacher commits to (``teacher_behind``) is the one of the
+    executed turn, the student's where it acts, instead of the teacher's own last label."""
     student_noise: float = 0.1
     """Std of Gaussian noise added to the student's executed action [m/s, rad/s]."""
     buffer_rollouts: int = 32

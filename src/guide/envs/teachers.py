@@ -142,6 +142,14 @@ class FieldTeacher:
         carrot = torch.where(visible[:, None], goal_xy, carrot)
         return carrot, visible
 
+    def follow(self, executed: torch.Tensor, min_rate: float = 0.05) -> None:
+        """Commit to the turn direction of the executed twists ``(N, 3)`` where they turned
+        faster than ``min_rate`` [rad/s]. With a student acting, the label of a carrot more
+        than ``behind`` away then turns the way the student turned, which it sees in its own
+        action history, instead of a side it cannot tell (both ways round are as long)."""
+        wz = executed[:, 2]
+        self.turn = torch.where(wz.abs() > min_rate, torch.sign(wz), self.turn)
+
     def reset(self, done: torch.Tensor) -> None:
         """Forget the committed turn direction of the ``done (N,)`` envs."""
         self.turn = torch.where(done, torch.zeros_like(self.turn), self.turn)

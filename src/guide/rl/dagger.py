@@ -186,6 +186,8 @@ class DaggerTrainer(StageTrainer):
                 if v.numel():
                     episodes.setdefault(k, []).append(v.float())
             self.state = self.model.reset_state(out.state, done)
+            if c.teacher_follows_student and hasattr(self.teacher, "follow"):
+                self.teacher.follow(action)
             if hasattr(self.teacher, "reset"):
                 self.teacher.reset(done)
             self.last_done = done

@@ -76,11 +76,12 @@ class DemoConfig:
     beta_time_fraction: float = 0.5
     """DAgger's teacher share decays over this fraction of the stage's (short) budget: the
     preset's 150 iterations are half of its 75 minutes, but few iterations of a short demo."""
-    stages: tuple[str, ...] = ("estimator", "dagger")
-    """The preset's stages the demo runs (a preset with none of them runs its own). The
-    ``cpu`` preset's ``ppo`` stage is left out: its share of 12 minutes (3) ends inside its
-    20-iteration critic warm-up, so it would not change the actor the demo evaluates; its
-    minutes go to the other stages."""
+    stages: tuple[str, ...] = ()
+    """The preset's stages the demo runs (those of them it has; () or none of them: all).
+    Leaving out the ``cpu`` preset's ``ppo`` stage (``--stages estimator dagger``) gives its
+    share to the others: at 12 minutes that share (3) ends inside the stage's 20-iteration
+    critic warm-up and leaves the actor as DAgger left it, but the one demo measured so
+    (15 % SR on cluttered-easy) did not beat the default (docs/training.md)."""
     set: tuple[str, ...] = ()
     """``KEY=VALUE`` overrides of the training config (``--set dagger.learning_rate=1e-3``),
     applied last (``stages`` among them before the time budget is split over them)."""
