@@ -138,6 +138,9 @@ def test_dagger_builds_the_field_teacher_with_the_configured_rules():
     assert (tr.teacher.hold_radius, tr.teacher.behind) == (0.12, 2.5)
     old = _dagger(_cfg(dagger=dataclasses.replace(DAG, teacher_hold_radius=0.0, teacher_behind=4.0)))
     assert old.teacher.hold_radius is None and old.teacher.behind == 4.0
+    assert tr.teacher.contact_behind is None
+    early = _dagger(_cfg(dagger=dataclasses.replace(DAG, teacher_contact_behind=1.5)))
+    assert early.teacher.contact_behind == 1.5
 
 
 def test_dagger_teacher_commits_to_the_executed_turn_when_asked():

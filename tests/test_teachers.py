@@ -88,6 +88,16 @@ def test_field_teacher_follows_the_executed_turn_where_it_turned():
     assert teacher.turn[0] == -1
 
 
+def test_field_teacher_commits_earlier_in_contact_when_asked():
+    env = _fixed_env((6.0, 6.0, 0.0), (4.5, 7.5, 0.0))  # goal 135 degrees to the left
+    teacher = FieldTeacher(env, contact_behind=math.pi / 2)
+    teacher.turn.fill_(-1.0)
+    assert teacher()[0, 2] > 0  # free: 135 degrees is not behind, the label turns left
+    env.last_collided[:] = True
+    teacher.turn.fill_(-1.0)
+    assert teacher()[0, 2] < 0  # in contact: committed right
+
+
 def test_excitation_driver_is_seeded_and_bounded():
     def actions(seed):
         env = make_env(SMOKE, num_envs=6, seed=0)

@@ -219,6 +219,8 @@ class DaggerConfig:
     teacher_behind: float = 2.5
     """The field teacher keeps its last turn direction while the carrot is more than this far
     behind [rad]; >= pi: no commitment (the rule before 2026-12-17)."""
+    teacher_contact_behind: float = 0.0
+    """... this far instead while the base is in contact [rad]; 0: ``teacher_behind``."""
     teacher_follows_student: bool = False
     """The direction the field teacher commits to (``teacher_behind``) is the one of the
     executed turn, the student's where it acts, instead of the teacher's own last label."""
@@ -258,8 +260,10 @@ class DaggerConfig:
             raise ConfigError(f"dagger.teacher must be 'field' or 'explorer'; got {self.teacher!r}")
         if not (0.0 <= self.beta_end <= 1.0 and 0.0 <= self.beta_start <= 1.0):
             raise ConfigError("dagger.beta_start and beta_end must be in [0, 1]")
-        if self.teacher_hold_radius < 0 or self.teacher_behind <= 0:
-            raise ConfigError("dagger.teacher_hold_radius >= 0 and teacher_behind > 0 needed")
+        if self.teacher_hold_radius < 0 or self.teacher_behind <= 0 or self.teacher_contact_behind < 0:
+            raise ConfigError(
+                "dagger.teacher_hold_radius >= 0, teacher_behind > 0, teacher_contact_behind >= 0"
+            )
         if self.collision_weight < 0:
             raise ConfigError(f"dagger.collision_weight must be >= 0; got {self.collision_weight}")
         if self.iterations < 0 or self.learning_rate <= 0 or len(self.action_weights) != 3:

@@ -45,6 +45,8 @@ class FieldTeacher:
         behind: with the carrot more than this far behind the heading [rad], keep turning the
             way the env last turned (no flip-flop at +-pi); the direction is per-episode state
             (:meth:`reset`, :meth:`state_dict`).
+        contact_behind: ... this far instead while the base is in contact
+            (``env.last_collided``); None: ``behind`` everywhere.
     """
 
     def __init__(
@@ -59,8 +61,10 @@ class FieldTeacher:
         final_radius: float = 0.6,
         hold_radius: float | None = 0.12,
         behind: float = 2.5,
+        contact_behind: float | None = None,
     ) -> None:
         self.env = env
+        self.contact_behind = contact_behind
         self.speed = float(speed)
         self.yaw_gain = float(yaw_gain)
         self.clearance = float(clearance)
@@ -164,9 +168,13 @@ class FieldTeacher:
     def __call__(self) -> torch.Tensor:
         """``(N, 3)`` raw twists ``[vx, vy, wz]`` within each env's ``a_max``."""
         carrot, visible = self.carrot()
+        behind: float | torch.Tensor = self.behind
+        if self.contact_behind is not None:
+            hit = self.env.last_collided
+            behind = torch.where(hit, self.contact_behind, self.behind).to(carrot.dtype)
         action, self.turn = pursue(
             self.env, carrot, visible, self.speed, self.yaw_gain, self.final_radius,
-            hold_radius=self.hold_radius, turn=self.turn, behind=self.behind,
+            hold_radius=self.hold_radius, turn=self.turn, behind=behind,
         )  # fmt: skip
         return action
 
@@ -180,7 +188,7 @@ def pursue(
     final_radius: float = 0.6,
     hold_radius: float | None = None,
     turn: torch.Tensor | None = None,
-    behind: float = 2.5,
+    behind: float | torch.Tensor = 2.5,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Pure pursuit of tile-frame points ``carrot (N, 2)`` from the env's true base pose:
     turn toward the carrot and walk when aligned. Where ``final (N,)`` (the carrot is the goal
@@ -189,7 +197,8 @@ def pursue(
     P control (position held, heading turned) only nearer than ``hold_radius``.
 
     ``turn (N,)``: the committed turn direction (+-1, 0 for none; None: none anywhere); a
-    carrot more than ``behind`` rad behind is turned to the committed side.
+    carrot more than ``behind`` rad (a float or ``(N,)``) behind is turned to the committed
+    side.
 
     Returns ``(action, turn)``: ``(N, 3)`` raw twists within each env's ``a_max`` and the
     direction each env turns now (the next step's ``turn``)."""

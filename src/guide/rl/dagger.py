@@ -62,15 +62,19 @@ def collision_weights(
     return 1.0 + weight * (ahead < horizon).float()
 
 
-def make_teacher(name: str, env: Any, hold_radius: float = 0.12, behind: float = 2.5):
+def make_teacher(name: str, env: Any, cfg: DaggerConfig | None = None):
     """The teacher ``name`` (``"field"`` or ``"explorer"``) for ``env``: a callable giving
     ``(N, 3)`` raw twists, with ``reset(done)`` where it keeps per-episode state. The field
-    teacher's final-approach and turn rules: ``DaggerConfig.teacher_hold_radius`` (0: none)
-    and ``teacher_behind``."""
+    teacher's final-approach and turn rules come from ``cfg`` (``teacher_hold_radius``,
+    ``teacher_behind``, ``teacher_contact_behind``; default: a default ``DaggerConfig``)."""
     if name == "field":
         from guide.envs.teachers import FieldTeacher
 
-        return FieldTeacher(env, hold_radius=hold_radius or None, behind=behind)
+        c = cfg or DaggerConfig()
+        return FieldTeacher(
+            env, hold_radius=c.teacher_hold_radius or None, behind=c.teacher_behind,
+            contact_behind=c.teacher_contact_behind or None,
+        )  # fmt: skip
     if name == "explorer":
         from guide.envs.explorer import ExplorerPlanner
 
@@ -100,7 +104,7 @@ class DaggerTrainer(StageTrainer):
         self.batch_gen = torch.Generator().manual_seed(self.seed * 1000 + 51)
         self.mix_gen = torch.Generator(device=self.device).manual_seed(self.seed * 1000 + 53)
         self.generators = {"minibatch": self.batch_gen, "mix": self.mix_gen}
-        self.teacher = make_teacher(cfg.teacher, env, cfg.teacher_hold_radius, cfg.teacher_behind)
+        self.teacher = make_teacher(cfg.teacher, env, cfg)
         self.weights = torch.tensor(cfg.action_weights, device=self.device)
         self.buffer: collections.deque = collections.deque(maxlen=cfg.buffer_rollouts)
         self.obs = env.reset()
