@@ -7,14 +7,14 @@ import dataclasses
 import pytest
 import torch
 
-from guide.config.base import to_dict
+from guide.config.base import ConfigError, to_dict
 from guide.config.rl import DaggerConfig, EstimatorConfig, get_train_config
 from guide.envs import make_env
 from guide.rl.checkpoint import load_checkpoint
 from guide.rl.dagger import DaggerTrainer, actor_parameters, collision_weights
 from guide.rl.estimator import EstimatorTrainer, estimator_parameters
 from guide.workflows.factory import build_model
-from guide.workflows.recipe import run_recipe, stage_env_config
+from guide.workflows.recipe import run_recipe, stage_env_config, stage_trainers
 
 SMOKE = get_train_config("smoke")
 EST = EstimatorConfig(iterations=2, num_envs=4, num_steps=6, num_epochs=1, num_mini_batches=2)
@@ -96,6 +96,56 @@ def test_resume_inside_a_stage_is_exact(tmp_path, make):
         straight.model.state_dict().items(), resumed.model.state_dict().values()
     ):
         assert torch.equal(a, b), name
+
+
+def _two_backend_trainer(backends, run_dir=None):
+    cfg = _cfg(stages=("estimator",), estimator=dataclasses.replace(EST, backends=backends))
+    (_, trainer), = stage_trainers(cfg, run_dir, device="cpu")  # fmt: skip
+    trainer.progress = False
+    return trainer
+
+
+def test_estimator_collections_run_on_every_backend_side_by_side():
+    tr = _two_backend_trainer(("surrogate", "mujoco"))
+    assert [e.cfg.locomotion_backend for e in tr.envs] == ["surrogate", "mujoco"]
+    assert [type(e.locomotion).__name__ for e in tr.envs] == ["SurrogateLocomotion",
+                                                              "MujocoLocomotion"]  # fmt: skip
+    obs, done_prev, h0, stats = tr.collect()
+    n = EST.num_envs
+    assert done_prev.shape == (EST.num_steps, 2 * n) and obs["vel_b"].shape[1] == 2 * n
+    assert all(v.shape[0] == 2 * n for v in h0.values())
+    sur, mj = stats["anchor_surrogate/vel_error"], stats["anchor_mujoco/vel_error"]
+    assert stats["anchor/vel_error"] == pytest.approx((sur + mj) / 2)
+    # the halves are the two backends' own rollouts: their true velocities differ
+    assert not torch.equal(obs["vel_b"][:, :n], obs["vel_b"][:, n:])
+    assert tr.iterate()["samples"] == EST.num_steps * 2 * n
+
+
+def test_resume_with_several_estimator_envs_is_exact(tmp_path):
+    backends = ("surrogate", "surrogate")
+    straight = _two_backend_trainer(backends)
+    for it in range(2):
+        straight.iteration = it
+        straight.iterate()
+    first = _two_backend_trainer(backends, run_dir=tmp_path)
+    first.iterate()
+    first.iteration = 1
+    first.save()
+    resumed = _two_backend_trainer(backends)
+    resumed.load(load_checkpoint(tmp_path / "estimator.pt"))
+    resumed.iterate()  # both envs continue where they were (their episode draws)
+    for (name, a), b in zip(
+        straight.model.state_dict().items(), resumed.model.state_dict().values()
+    ):
+        assert torch.equal(a, b), name
+
+
+def test_several_estimator_backends_need_restart_and_known_names():
+    with pytest.raises(ConfigError, match="restart"):
+        EstimatorConfig(backends=("surrogate", "mujoco"), restart=False)
+    with pytest.raises(ConfigError, match="unknown backend"):
+        EstimatorConfig(backends=("physx",))
+    assert EstimatorConfig(backends="mujoco").backends == ("mujoco",)
 
 
 class _RecordingTeacher:
@@ -271,6 +321,17 @@ def test_ppo_with_the_estimator_frozen_moves_the_actor_only(tmp_path):
     moved = [n for n in names.values() if n not in frozen and not n.startswith("critic.")
              and n != "log_std" and not torch.equal(ppo[n], dagger[n])]  # fmt: skip
     assert moved  # the policy gradient reached the rest of the actor
+
+
+def test_dagger_with_the_estimator_frozen_moves_the_actor_only():
+    tr = _dagger(_cfg(dagger=dataclasses.replace(DAG, freeze_estimator=True)))
+    est = {id(p) for p in estimator_parameters(tr.model)}
+    critic = {id(p) for p in tr.model.critic.parameters()}
+    before = {n: p.detach().clone() for n, p in tr.model.named_parameters()}
+    tr.iterate()
+    moved = {id(p) for n, p in tr.model.named_parameters() if not torch.equal(before[n], p)}
+    assert est and not moved & est and not moved & critic
+    assert moved  # the imitation loss reached the rest of the actor
 
 
 def test_recipe_resume_skips_complete_stages(tmp_path):

@@ -179,6 +179,12 @@ class EstimatorConfig:
     """Adam learning rate."""
     max_grad_norm: float = 1.0
     """Gradient-norm clip."""
+    backends: tuple[str, ...] = ()
+    """Locomotion backends the collections cycle through (``"surrogate"``, ``"mujoco"``);
+    empty = the env's. With several, the stage holds one env of ``num_envs`` per backend,
+    every collection runs on each and the mini-batches mix them, so the estimator learns the
+    proprioception of each (the MuJoCo backend's legs slip and its base bobs as physics makes
+    it; the surrogate's do not) without forgetting the other. Several need ``restart``."""
 
     def __post_init__(self) -> None:
         for name in ("num_envs", "num_steps", "num_epochs", "num_mini_batches"):
@@ -186,6 +192,14 @@ class EstimatorConfig:
                 raise ConfigError(f"estimator.{name} must be >= 1; got {getattr(self, name)}")
         if self.iterations < 0 or self.learning_rate <= 0:
             raise ConfigError("estimator.iterations must be >= 0 and learning_rate > 0")
+        names = (self.backends,) if isinstance(self.backends, str) else tuple(self.backends)
+        object.__setattr__(self, "backends", names)
+        unknown = [b for b in self.backends if b not in ("surrogate", "mujoco")]
+        if unknown:
+            raise ConfigError(f"estimator.backends: unknown backend(s) {unknown}; "
+                              "choose from 'surrogate', 'mujoco'")  # fmt: skip
+        if len(self.backends) > 1 and not self.restart:
+            raise ConfigError("estimator.backends with several backends needs estimator.restart")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -240,6 +254,10 @@ class DaggerConfig:
     """Gradient-norm clip."""
     estimation_coef: float = 5.0
     """Weight of the anchor loss next to the imitation loss."""
+    freeze_estimator: bool = False
+    """Leave the spatial-anchor estimator (proprio encoder, its GRU, the anchor heads) as the
+    stage found it: neither the imitation loss nor the anchor loss moves it (after an
+    ``estimator`` stage on backends this stage does not run, ``estimator.backends``)."""
     action_weights: tuple[float, float, float] = (1.0, 2.0, 1.0)
     """Weights of the squared imitation error per action axis (vx, vy, wz)."""
     collision_weight: float = 0.0

@@ -15,7 +15,7 @@ modules are updated.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -60,52 +60,99 @@ class EstimatorTrainer(StageTrainer):
         model: a ``GuideActorCritic`` with at least one anchor head.
         cfg: the stage config.
         seed: stage seed (driver and mini-batch generators).
+        more_envs: further envs of the same size (one per further ``cfg.backends`` entry):
+            every collection runs on each env, and the mini-batches mix them.
         **kwargs: :class:`guide.rl.stage.StageTrainer` options.
     """
 
     name = "estimator"
 
-    def __init__(self, env: Any, model: nn.Module, cfg: EstimatorConfig, seed: int, **kwargs):
+    def __init__(
+        self,
+        env: Any,
+        model: nn.Module,
+        cfg: EstimatorConfig,
+        seed: int,
+        more_envs: Sequence[Any] = (),
+        **kwargs,
+    ):
         super().__init__(env, model, seed=seed, iterations=cfg.iterations,
                          max_time_s=cfg.max_time_s, **kwargs)  # fmt: skip
         from guide.envs.teachers import ExcitationDriver
 
         if not getattr(model, "anchor_names", ()):
             raise ValueError(f"variant {model.variant!r} has no anchor heads to pretrain")
+        self.envs = (env, *more_envs)
+        if any(e.num_envs != env.num_envs for e in self.envs):
+            raise ValueError("the estimator's envs must all have the same num_envs")
+        if len(self.envs) > 1 and not cfg.restart:
+            raise ValueError("several estimator envs need cfg.restart")
         self.cfg = cfg
         self.params = estimator_parameters(model)
         self.optimizer = torch.optim.Adam(self.params, lr=cfg.learning_rate)
         self.batch_gen = torch.Generator().manual_seed(self.seed * 1000 + 41)
         self.drive_gen = torch.Generator(device=self.device).manual_seed(self.seed * 1000 + 43)
         self.generators = {"minibatch": self.batch_gen, "driver": self.drive_gen}
-        self.driver = ExcitationDriver(env, self.drive_gen)
+        self.drivers = [ExcitationDriver(e, self.drive_gen) for e in self.envs]
         self.obs = env.reset()
         n = env.num_envs
         self.h = model.estimator_state(n, self.device)
         self.last_done = torch.ones(n, dtype=torch.bool, device=self.device)
 
+    _DRIVER_STATE = ("mode", "left", "scale", "twist")
+
     def carried_state(self) -> dict[str, Any]:
-        driver = {k: getattr(self.driver, k) for k in ("mode", "left", "scale", "twist")}
-        return {"obs": self.obs, "h": self.h, "last_done": self.last_done, "driver": driver}
+        drivers = [{k: getattr(d, k) for k in self._DRIVER_STATE} for d in self.drivers]
+        carried = {"obs": self.obs, "h": self.h, "last_done": self.last_done}
+        if len(drivers) == 1:
+            return {**carried, "driver": drivers[0]}
+        more = [e.state_dict() for e in self.envs[1:]]
+        return {**carried, "driver": drivers, "more_envs": more}
 
     def load_carried_state(self, state: Mapping[str, Any]) -> None:
         self.obs, self.h, self.last_done = state["obs"], state["h"], state["last_done"]
-        for k, v in state["driver"].items():
-            setattr(self.driver, k, v)
+        drivers = state["driver"]
+        drivers = [drivers] if isinstance(drivers, Mapping) else list(drivers)
+        if len(drivers) != len(self.drivers):
+            raise ValueError(f"the checkpoint drove {len(drivers)} estimator env(s), this stage "
+                             f"has {len(self.drivers)} (estimator.backends)")  # fmt: skip
+        for driver, saved in zip(self.drivers, drivers, strict=True):
+            for k, v in saved.items():
+                setattr(driver, k, v)
+        for env, saved in zip(self.envs[1:], state.get("more_envs", ()), strict=True):
+            env.load_state_dict(saved)
 
     @torch.no_grad()
     def collect(self) -> tuple[dict[str, torch.Tensor], torch.Tensor, dict, dict]:
         """One collection: ``(obs {key: (T, N, ...)}, done_prev (T, N), state0 {name: (N,
-        ...)}, stats)``.
+        ...)}, stats)``, with ``N`` the envs of all backends side by side (``N = n x
+        len(envs)``), so each mini-batch mixes them.
 
         With ``cfg.restart`` every env starts a fresh episode first (``h0`` is zero): every
         sequence then begins at an episode start, so the replay never starts from a GRU state
         that an older network wrote (with carried states, the estimate of position, which the
         GRU holds for the whole episode, is decoded by weights that changed since)."""
         self.model.eval()
-        t_len, n = self.cfg.num_steps, self.env.num_envs
+        parts = [self._collect_on(e, d) for e, d in zip(self.envs, self.drivers, strict=True)]
+        if len(parts) == 1:
+            return parts[0]
+        stats: dict[str, float] = {}
+        for env, (*_, errors) in zip(self.envs, parts, strict=True):
+            backend = env.cfg.locomotion_backend
+            for k, v in errors.items():
+                stats[k] = stats.get(k, 0.0) + v / len(parts)
+                stats[k.replace("anchor/", f"anchor_{backend}/")] = v
+        obs = {k: torch.cat([p[0][k] for p in parts], 1) for k in ESTIMATOR_KEYS}
+        done_prev = torch.cat([p[1] for p in parts], 1)
+        h0 = {k: torch.cat([p[2][k] for p in parts], 0) for k in parts[0][2]}
+        return obs, done_prev, h0, stats
+
+    def _collect_on(self, env: Any, driver: Any):
+        """:meth:`collect` on one env; the carried observation and state are the first env's
+        (several envs need ``restart``, so theirs are never carried)."""
+        t_len, n = self.cfg.num_steps, env.num_envs
         if self.cfg.restart:
-            self.obs = self.env.reset()
+            self.obs = env.reset()
             self.h = self.model.estimator_state(n, self.device)
             self.last_done = torch.ones_like(self.last_done)
         obs_seq = {
@@ -122,7 +169,7 @@ class EstimatorTrainer(StageTrainer):
             anchors, self.h = self.model.estimate_sequence(one, self.h, self.last_done[None])
             for k, v in anchor_errors(anchors, one).items():
                 err_sum[k] = err_sum.get(k, 0.0) + v / t_len
-            self.obs, _, term, trunc, _ = self.env.step(self.driver())
+            self.obs, _, term, trunc, _ = env.step(driver())
             self.last_done = term | trunc
         return obs_seq, done_prev, h0, err_sum
 
@@ -134,9 +181,10 @@ class EstimatorTrainer(StageTrainer):
         c = self.cfg
         sums: dict[str, float] = {}
         count = 0
+        n = done_prev.shape[1]
         for _ in range(c.num_epochs):
-            perm = torch.randperm(self.env.num_envs, generator=self.batch_gen).to(self.device)
-            for ids in perm.tensor_split(min(c.num_mini_batches, self.env.num_envs)):
+            perm = torch.randperm(n, generator=self.batch_gen).to(self.device)
+            for ids in perm.tensor_split(min(c.num_mini_batches, n)):
                 sub = {k: v.index_select(1, ids) for k, v in obs_seq.items()}
                 state0 = {k: v.index_select(0, ids) for k, v in h0.items()}
                 anchors, _ = self.model.estimate_sequence(sub, state0, done_prev[:, ids])
@@ -152,7 +200,7 @@ class EstimatorTrainer(StageTrainer):
                     sums[f"loss/{k}"] = sums.get(f"loss/{k}", 0.0) + float(v.detach())
                 count += 1
         t2 = time.perf_counter()
-        samples = c.num_steps * self.env.num_envs
+        samples = c.num_steps * n
         self.samples += samples
         stats.update({k: v / count for k, v in sums.items()})
         stats["perf/samples_per_s"] = samples / max(t2 - t0, 1e-9)

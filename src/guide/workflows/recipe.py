@@ -111,10 +111,11 @@ def run_totals(run_dir: str | Path, upto: str | None = None) -> tuple[int, float
     return samples, seconds / 60.0
 
 
-def stage_env_config(cfg: TrainConfig, stage: str):
+def stage_env_config(cfg: TrainConfig, stage: str, backend: str = ""):
     """The env config a stage trains in: the estimator's renders no depth and has the stage's
     episode length (an episode still ends shortly after success, as the benchmark's do, so
-    the estimator sees as many starts as late states); the others use ``cfg.env``."""
+    the estimator sees as many starts as late states) and, given, the locomotion ``backend``
+    (one of ``estimator.backends``); the others use ``cfg.env``."""
     if stage != "estimator":
         return cfg.env
     return dataclasses.replace(
@@ -122,6 +123,7 @@ def stage_env_config(cfg: TrainConfig, stage: str):
         render_depth=False,
         episode_length_s=cfg.estimator.episode_length_s,
         randomize_first_time_limit=not cfg.estimator.restart,
+        locomotion_backend=backend or cfg.env.locomotion_backend,
     )
 
 
@@ -143,7 +145,9 @@ def _fresh_model(cfg: TrainConfig, env: Any, device: torch.device):
         return build_model(cfg, env.obs_shapes, env.reward_groups).to(device)
 
 
-def _supervised_stage(cfg: TrainConfig, stage: str, env: Any, model, run_dir: Path | None):
+def _supervised_stage(
+    cfg: TrainConfig, stage: str, env: Any, model, run_dir: Path | None, build_env
+) -> Any:
     from guide.rl.dagger import DaggerTrainer
     from guide.rl.estimator import EstimatorTrainer
 
@@ -156,7 +160,9 @@ def _supervised_stage(cfg: TrainConfig, stage: str, env: Any, model, run_dir: Pa
         "value_groups": tuple(model.value_names),
     }
     if stage == "estimator":
-        return EstimatorTrainer(env, model, cfg.estimator, cfg.seed, **common)
+        more = [build_env_for(cfg, stage, torch.device(env.device), build_env, b)
+                for b in cfg.estimator.backends[1:]]  # fmt: skip
+        return EstimatorTrainer(env, model, cfg.estimator, cfg.seed, more_envs=more, **common)
     return DaggerTrainer(env, model, cfg.dagger, cfg.seed, **common)
 
 
@@ -214,7 +220,7 @@ def stage_trainers(
         model = _fresh_model(cfg, env, dev)
         if weights is not None:
             model.load_state_dict(weights)
-        trainer = _supervised_stage(cfg, stage, env, model, run_dir)
+        trainer = _supervised_stage(cfg, stage, env, model, run_dir, build_env)
         if ckpt is not None:
             if ckpt.get("stage") != stage:
                 raise CheckpointError(f"{path} is not a {stage} checkpoint")
@@ -257,8 +263,13 @@ def run_recipe(
     return RecipeResult(last, history, False, model)
 
 
-def build_env_for(cfg: TrainConfig, stage: str, device: torch.device, build_env) -> Any:
-    """The env of ``stage`` (see :func:`stage_env_config`); the estimator's has its own size."""
-    stage_cfg = dataclasses.replace(cfg, env=stage_env_config(cfg, stage))
+def build_env_for(
+    cfg: TrainConfig, stage: str, device: torch.device, build_env, backend: str = ""
+) -> Any:
+    """The env of ``stage`` (see :func:`stage_env_config`); the estimator's has its own size
+    and, unless ``backend`` is given, the first of ``estimator.backends``."""
+    if stage == "estimator" and not backend and cfg.estimator.backends:
+        backend = cfg.estimator.backends[0]
+    stage_cfg = dataclasses.replace(cfg, env=stage_env_config(cfg, stage, backend))
     n = cfg.estimator.num_envs if stage == "estimator" else cfg.runner.num_envs
     return build_env(stage_cfg, n, cfg.seed, device)
