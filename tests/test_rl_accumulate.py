@@ -124,6 +124,18 @@ def test_the_demo_runs_the_chosen_stages_of_the_recipe_in_its_minutes(tmp_path):
     assert own.stages == ("ppo",) and own.runner.max_time_s == 120.0 and own.seed == 3
 
 
+def test_the_demo_trains_with_its_short_budget_settings_unless_told_otherwise(tmp_path):
+    from guide.config.base import override
+    from guide.workflows.demo import SHORT_BUDGET, DemoConfig, train_config
+
+    cfg = train_config(DemoConfig(set=("dagger.num_mini_batches=8",)), tmp_path)
+    want = override(cfg, {**SHORT_BUDGET, "dagger.num_mini_batches": 8})
+    assert cfg == want and cfg.dagger.num_mini_batches == 8  # --set wins
+    assert cfg.dagger.updates_per_iteration == 32 and cfg.network.odometry_velocity == "command"
+    preset = train_config(DemoConfig(short_budget=False), tmp_path)
+    assert preset.dagger.updates_per_iteration == 8 and preset.dagger.teacher_behind == 2.5
+
+
 def test_a_staged_round_continues_the_shipped_model_without_the_estimator(tmp_path):
     models = tmp_path / "models"
     kw = dict(models_dir=models, protocol=PROTOCOL, out=tmp_path / "runs", progress=False)

@@ -41,6 +41,21 @@ CURVE_KEYS = (
 )
 
 
+SHORT_BUDGET = {
+    "dagger.updates_per_iteration": 32,
+    "dagger.num_mini_batches": 16,
+    "dagger.teacher_hold_radius": 0.0,
+    "dagger.teacher_behind": 4.0,
+    "network.odometry_velocity": "command",
+}
+"""What the demo's own run changes in a recipe with a ``dagger`` stage (``DemoConfig.
+short_budget``), each measured on its 12 minutes (docs/training.md): four times as many
+gradient steps on mini-batches of a quarter the size (8 envs; the update of an iteration took
+2 s instead of 5), the field teacher without its two rules (the position-first approach and
+the turn commitment: labels a student learns later), and the odometry prior integrating the
+executed command (the velocity head is barely trained after one estimator collection)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class DemoConfig:
     """The quick-start job."""
@@ -82,6 +97,11 @@ class DemoConfig:
     share to the others: at 12 minutes that share (3) ends inside the stage's 20-iteration
     critic warm-up and leaves the actor as DAgger left it, but the one demo measured so
     (15 % SR on cluttered-easy) did not beat the default (docs/training.md)."""
+    short_budget: bool = True
+    """Train with the short-budget settings (``guide.workflows.demo.SHORT_BUDGET``: four
+    times the DAgger gradient steps on 8-env mini-batches, the field teacher without its two
+    rules, the odometry prior on the executed command) when the recipe has a ``dagger``
+    stage; off: the preset as it is."""
     set: tuple[str, ...] = ()
     """``KEY=VALUE`` overrides of the training config (``--set dagger.learning_rate=1e-3``),
     applied last (``stages`` among them before the time budget is split over them)."""
@@ -90,7 +110,8 @@ class DemoConfig:
 def train_config(cfg: DemoConfig, out: Path):
     """The ``TrainConfig`` of the demo's own run: the preset with ``cfg.stages``,
     ``cfg.minutes`` split over them
-    (:func:`~guide.workflows.recipe.with_time_budget`), writing into ``out / "run"``."""
+    (:func:`~guide.workflows.recipe.with_time_budget`) and :data:`SHORT_BUDGET`, writing into
+    ``out / "run"``; ``cfg.set`` comes last."""
     from guide.config.base import override, parse_overrides
     from guide.config.rl import get_train_config
     from guide.workflows.recipe import with_time_budget
@@ -111,6 +132,8 @@ def train_config(cfg: DemoConfig, out: Path):
         overrides["runner.num_envs"] = cfg.num_envs
     if "dagger" in tcfg.stages:
         overrides["dagger.beta_time_fraction"] = cfg.beta_time_fraction
+        if cfg.short_budget:
+            overrides.update(SHORT_BUDGET)
     return override(tcfg, {**overrides, **sets})
 
 
