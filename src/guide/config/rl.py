@@ -180,8 +180,8 @@ class EstimatorConfig:
     max_grad_norm: float = 1.0
     """Gradient-norm clip."""
     backends: tuple[str, ...] = ()
-    """Locomotion backends the collections cycle through (``"surrogate"``, ``"mujoco"``);
-    empty = the env's. With several, the stage holds one env of ``num_envs`` per backend,
+    """Locomotion backends the stage collects on (``"surrogate"``, ``"mujoco"``); empty = the
+    env's. With several, the stage holds one env of ``num_envs`` per backend,
     every collection runs on each and the mini-batches mix them, so the estimator learns the
     proprioception of each (the MuJoCo backend's legs slip and its base bobs as physics makes
     it; the surrogate's do not) without forgetting the other. Several need ``restart``."""
