@@ -38,6 +38,21 @@ def _estimator(cfg, seed=0, run_dir=None):
     return EstimatorTrainer(env, model, cfg.estimator, seed, **kw)
 
 
+def _estimator_on(backends, cfg=None, run_dir=None):
+    """The recipe's estimator trainer with one env per backend."""
+    cfg = cfg or _cfg()
+    est = dataclasses.replace(cfg.estimator, backends=backends)
+    (_, trainer), = stage_trainers(  # fmt: skip
+        dataclasses.replace(cfg, stages=("estimator",), estimator=est), run_dir, device="cpu"
+    )
+    trainer.progress = False
+    return trainer
+
+
+def _estimator_two_envs(cfg, seed=0, run_dir=None):
+    return _estimator_on(("surrogate", "surrogate"), cfg, run_dir)
+
+
 def _dagger(cfg, seed=0, run_dir=None):
     env = make_env(cfg.env, num_envs=cfg.runner.num_envs, seed=seed)
     model = _model(cfg, env)
@@ -78,8 +93,11 @@ def test_estimator_updates_only_the_estimator():
         assert changed == (id(p) in est), name
 
 
-@pytest.mark.parametrize("make", [_estimator, _dagger], ids=["estimator", "dagger"])
+@pytest.mark.parametrize(
+    "make", [_estimator, _estimator_two_envs, _dagger], ids=["estimator", "two-envs", "dagger"]
+)
 def test_resume_inside_a_stage_is_exact(tmp_path, make):
+    """(With two estimator envs the second's episode draws must continue too.)"""
     cfg = _cfg()
     straight = make(cfg)
     straight.iterate()
@@ -98,15 +116,10 @@ def test_resume_inside_a_stage_is_exact(tmp_path, make):
         assert torch.equal(a, b), name
 
 
-def _two_backend_trainer(backends, run_dir=None):
-    cfg = _cfg(stages=("estimator",), estimator=dataclasses.replace(EST, backends=backends))
-    (_, trainer), = stage_trainers(cfg, run_dir, device="cpu")  # fmt: skip
-    trainer.progress = False
-    return trainer
 
 
 def test_estimator_collections_run_on_every_backend_side_by_side():
-    tr = _two_backend_trainer(("surrogate", "mujoco"))
+    tr = _estimator_on(("surrogate", "mujoco"))
     assert [e.cfg.locomotion_backend for e in tr.envs] == ["surrogate", "mujoco"]
     assert [type(e.locomotion).__name__ for e in tr.envs] == ["SurrogateLocomotion",
                                                               "MujocoLocomotion"]  # fmt: skip
@@ -119,25 +132,6 @@ def test_estimator_collections_run_on_every_backend_side_by_side():
     # the halves are the two backends' own rollouts: their true velocities differ
     assert not torch.equal(obs["vel_b"][:, :n], obs["vel_b"][:, n:])
     assert tr.iterate()["samples"] == EST.num_steps * 2 * n
-
-
-def test_resume_with_several_estimator_envs_is_exact(tmp_path):
-    backends = ("surrogate", "surrogate")
-    straight = _two_backend_trainer(backends)
-    for it in range(2):
-        straight.iteration = it
-        straight.iterate()
-    first = _two_backend_trainer(backends, run_dir=tmp_path)
-    first.iterate()
-    first.iteration = 1
-    first.save()
-    resumed = _two_backend_trainer(backends)
-    resumed.load(load_checkpoint(tmp_path / "estimator.pt"))
-    resumed.iterate()  # both envs continue where they were (their episode draws)
-    for (name, a), b in zip(
-        straight.model.state_dict().items(), resumed.model.state_dict().values()
-    ):
-        assert torch.equal(a, b), name
 
 
 def test_several_estimator_backends_need_restart_and_known_names():
