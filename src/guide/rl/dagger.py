@@ -26,7 +26,7 @@ from torch import nn
 
 from guide.config.rl import DaggerConfig
 from guide.contracts import ACTOR_KEYS, TARGET_KEYS
-from guide.rl.estimator import anchor_errors, estimator_parameters
+from guide.rl.estimator import anchor_errors, freeze_estimator
 from guide.rl.stage import StageTrainer
 
 __all__ = ["DAGGER_KEYS", "DaggerTrainer", "actor_parameters", "collision_weights", "make_teacher"]
@@ -101,9 +101,7 @@ class DaggerTrainer(StageTrainer):
         self.cfg = cfg
         self.params = actor_parameters(model)
         if cfg.freeze_estimator:  # no gradient reaches it: the update skips it
-            frozen = {id(p) for p in estimator_parameters(model)}
-            for p in estimator_parameters(model):
-                p.requires_grad_(False)
+            frozen = freeze_estimator(model)
             self.params = [p for p in self.params if id(p) not in frozen]
         self.optimizer = torch.optim.Adam(self.params, lr=cfg.learning_rate)
         self.batch_gen = torch.Generator().manual_seed(self.seed * 1000 + 51)

@@ -25,7 +25,13 @@ from guide.config.rl import EstimatorConfig
 from guide.contracts import ANCHOR_KEYS, ESTIMATOR_INPUTS, TARGET_KEYS
 from guide.rl.stage import StageTrainer
 
-__all__ = ["ESTIMATOR_KEYS", "EstimatorTrainer", "anchor_errors", "estimator_parameters"]
+__all__ = [
+    "ESTIMATOR_KEYS",
+    "EstimatorTrainer",
+    "anchor_errors",
+    "estimator_parameters",
+    "freeze_estimator",
+]
 
 ESTIMATOR_KEYS = ESTIMATOR_INPUTS + TARGET_KEYS
 """Observation keys the estimator reads or is fitted to (``prop_low, prop_high, goal0, vel_b,
@@ -36,6 +42,15 @@ def estimator_parameters(model: nn.Module) -> list[nn.Parameter]:
     """Parameters of the estimator: proprio encoder, proprio GRU, anchor heads."""
     mods = (model.prop, model.prop_gru, model.anchor_heads)
     return [p for m in mods for p in m.parameters()]
+
+
+def freeze_estimator(model: nn.Module) -> set[int]:
+    """Stop gradients into the estimator (:func:`estimator_parameters`); returns their ``id``s
+    so an optimizer can leave them out."""
+    params = estimator_parameters(model)
+    for p in params:
+        p.requires_grad_(False)
+    return {id(p) for p in params}
 
 
 def anchor_errors(anchors: Mapping[str, torch.Tensor], obs: Mapping[str, torch.Tensor]) -> dict:

@@ -37,7 +37,7 @@ from torch import Tensor, nn
 
 from guide.config.rl import PPOConfig
 from guide.rl.distributed import DistContext
-from guide.rl.estimator import estimator_parameters
+from guide.rl.estimator import freeze_estimator
 from guide.rl.normalizer import ValueNormalizer
 from guide.rl.storage import MiniBatch, RolloutStorage, Transition
 
@@ -126,8 +126,7 @@ class PPO:
         self.dist = dist_ctx or DistContext()
         self._learning_rate = cfg.learning_rate
         if cfg.freeze_estimator:  # no gradient reaches it: the update skips it
-            for p in estimator_parameters(model):
-                p.requires_grad_(False)
+            freeze_estimator(model)
         self.optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
         self.value_norm: ValueNormalizer | None = None
         if cfg.normalize_values:
