@@ -136,11 +136,14 @@ def test_export_cli_directory_out_writes_stem_onnx(checkpoint, tmp_path, capsys)
     target = new_dir / "last.onnx"
     assert target.is_file() and md.read_metadata(target)["variant"] == "no-spawn"
     assert "last.onnx" in capsys.readouterr().out
-    first = _digest(target)
+    st = target.stat()
+    first = (st.st_ino, st.st_mtime_ns)
     # an existing directory without the slash; the earlier export is replaced (it is ONNX)
     assert export_main(["--checkpoint", str(checkpoint), "--out", str(new_dir)]) == 0
     assert sorted(p.name for p in new_dir.iterdir()) == ["last.onnx"]
-    assert _digest(target) != first  # rewritten (a new created_utc / byte layout)
+    st = target.stat()
+    # rewritten: a new file moved into place (the bytes can be the same within one second)
+    assert (st.st_ino, st.st_mtime_ns) != first
     GuidePolicyRunner(target)
 
 
