@@ -93,8 +93,15 @@ def test_estimator_updates_only_the_estimator():
         assert changed == (id(p) in est), name
 
 
+def _dagger_averaged(cfg, seed=0, run_dir=None):
+    dag = dataclasses.replace(cfg.dagger, ema_decay=0.5)
+    return _dagger(dataclasses.replace(cfg, dagger=dag), seed, run_dir)
+
+
 @pytest.mark.parametrize(
-    "make", [_estimator, _estimator_two_envs, _dagger], ids=["estimator", "two-envs", "dagger"]
+    "make",
+    [_estimator, _estimator_two_envs, _dagger, _dagger_averaged],
+    ids=["estimator", "two-envs", "dagger", "dagger-averaged"],
 )
 def test_resume_inside_a_stage_is_exact(tmp_path, make):
     """(With two estimator envs the second's episode draws must continue too.)"""
@@ -114,8 +121,33 @@ def test_resume_inside_a_stage_is_exact(tmp_path, make):
         straight.model.state_dict().items(), resumed.model.state_dict().values()
     ):
         assert torch.equal(a, b), name
+    averages = [getattr(t, "average", None) or [] for t in (straight, resumed)]
+    assert all(torch.equal(a, b) for a, b in zip(*averages, strict=True))
 
 
+def test_dagger_hands_on_the_moving_average_of_its_weights(tmp_path):
+    tr = _dagger_averaged(_cfg(), run_dir=tmp_path)
+    weights = [[p.detach().clone() for p in tr.params]]
+    update = tr.update
+
+    def recorded():
+        out = update()
+        weights.append([p.detach().clone() for p in tr.params])
+        return out
+
+    tr.update = recorded
+    tr.learn()
+    assert tr.complete and len(weights) == 3 and tr.average is None
+    ckpt = load_checkpoint(tmp_path / "dagger.pt")
+    names = {id(p): n for n, p in tr.model.named_parameters()}
+    for i, p in enumerate(tr.params):
+        w0, w1, w2 = (w[i] for w in weights)
+        assert torch.allclose(p, 0.25 * w0 + 0.25 * w1 + 0.5 * w2, atol=1e-6)
+        assert torch.equal(ckpt["model"][names[id(p)]], p.detach())
+        assert torch.equal(ckpt["carried"]["last_weights"][i], w2)
+    assert any(not torch.equal(w[1], w[2]) for w in zip(*weights))  # the update moved them
+    tr.learn()  # an ended stage hands on nothing twice
+    assert all(torch.equal(p, ckpt["model"][names[id(p)]]) for p in tr.params)
 
 
 def test_estimator_collections_run_on_every_backend_side_by_side():
@@ -201,6 +233,22 @@ def test_dagger_teacher_commits_to_the_executed_turn_when_asked():
     assert len(followed) == DAG.num_steps
     for f, e in zip(followed, executed):
         torch.testing.assert_close(f, e)
+
+
+def test_dagger_moves_the_curricula_only_once_beta_is_at_most_curriculum_beta():
+    # beta 1, 0.5, 0 over three rollouts; the teacher's episodes (beta 1) must not promote
+    dag = dataclasses.replace(DAG, beta_iterations=2, curriculum_beta=0.5)
+    tr = _dagger(_cfg(dagger=dag))
+    moved = []
+    real = tr.env.terrain_curriculum.update
+    tr.env.terrain_curriculum.update = lambda ids, *a: (moved.append(tr.iteration), real(ids, *a))
+    for it in range(3):
+        tr.iteration = it
+        tr.env.state.time_limit[:] = tr.env.state.episode_steps + 2  # every episode ends
+        tr.collect()
+    assert sorted(set(moved)) == [1, 2]
+    with pytest.raises(ConfigError, match="curriculum_beta"):
+        DaggerConfig(curriculum_beta=1.5)
 
 
 def test_dagger_does_not_touch_the_critic_and_fits_the_labels():

@@ -25,6 +25,7 @@ def test_rounds_resume_from_the_shipped_checkpoint_and_ship_only_improvements(tm
     assert record["score"] == first.score and record["protocol"]["episodes"] == 2
     assert record["protocol"]["timeout_s"] == 5.0
     assert len(record["lineage"]) == 1 and record["lineage"][0]["iteration"] == 2
+    assert record["lineage"][0]["seed"] == 0 and record["lineage"][0]["overrides"] == FAST
     assert (models / "smoke-full-eval.md").is_file()
     ck = load_checkpoint(shipped)
     assert ck["meta"]["shipped"] and all(

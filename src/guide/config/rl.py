@@ -226,6 +226,10 @@ class DaggerConfig:
     beta_time_fraction: float = 0.0
     """... or, when > 0 and the stage has a time budget, over this fraction of it (a schedule
     that fits any budget: the demo's minutes as well as hours)."""
+    curriculum_beta: float = 1.0
+    """The env's curricula (terrain rows, goal range) move only in rollouts whose ``beta`` is
+    at most this: the teacher's successes would otherwise promote the student to rows it
+    cannot drive yet; 1: in every rollout."""
     teacher_hold_radius: float = 0.12
     """The field teacher's final approach walks to the goal's position and turns to its
     heading only within this distance [m]; 0: position and heading at once from 0.6 m, with
@@ -267,8 +271,16 @@ class DaggerConfig:
     0: every step weighs the same."""
     collision_horizon: int = 10
     """... within this many policy steps [steps]."""
+    ema_decay: float = 0.0
+    """The stage hands on an exponential moving average of the trained weights, updated
+    after every iteration's update: ``avg = ema_decay * avg + (1 - ema_decay) * weights``,
+    starting from the weights the stage began with (an average over about ``1 / (1 -
+    ema_decay)`` iterations); the student acts with the current weights throughout. 0: the
+    final weights, not averaged."""
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ConfigError(f"dagger.ema_decay must be in [0, 1); got {self.ema_decay}")
         names = ("num_steps", "buffer_rollouts", "updates_per_iteration", "num_mini_batches",
                  "collision_horizon")  # fmt: skip
         for name in names:
@@ -276,8 +288,9 @@ class DaggerConfig:
                 raise ConfigError(f"dagger.{name} must be >= 1; got {getattr(self, name)}")
         if self.teacher not in ("field", "explorer"):
             raise ConfigError(f"dagger.teacher must be 'field' or 'explorer'; got {self.teacher!r}")
-        if not (0.0 <= self.beta_end <= 1.0 and 0.0 <= self.beta_start <= 1.0):
-            raise ConfigError("dagger.beta_start and beta_end must be in [0, 1]")
+        betas = (self.beta_start, self.beta_end, self.curriculum_beta)
+        if not all(0.0 <= b <= 1.0 for b in betas):
+            raise ConfigError("dagger.beta_start, beta_end and curriculum_beta must be in [0, 1]")
         if self.teacher_hold_radius < 0 or self.teacher_behind <= 0 or self.teacher_contact_behind < 0:
             raise ConfigError(
                 "dagger.teacher_hold_radius >= 0, teacher_behind > 0, teacher_contact_behind >= 0"

@@ -121,6 +121,9 @@ class NavEnv(EpisodeStateViews):
         self.terrain_curriculum = TerrainCurriculum(cfg.curriculum, n, dev, self._gen)
         self.goal_curriculum = GoalCurriculum(cfg.curriculum, n)
         self._schedule: EpisodeSchedule | None = None
+        self.curricula = True
+        """Ended episodes move the curricula (terrain rows, goal range); a trainer whose
+        episodes another policy drove (DAgger while the teacher acts) turns it off."""
         cc = cfg.command
         a_max = self._draw(cc.a_max_low, cc.a_max_high, n)
         da_max = self._draw(cc.da_max_low, cc.da_max_high, n)
@@ -337,7 +340,7 @@ class NavEnv(EpisodeStateViews):
     ) -> dict[str, torch.Tensor]:
         """Episode records of the envs ``ids`` that ended; updates the curricula."""
         report, episode = self.terms.record(self.state, ids, truncated, ctx)
-        if self._schedule is None and report.numel():
+        if self._schedule is None and self.curricula and report.numel():
             succ = self.state.reached[report]
             self.terrain_curriculum.update(report, succ, episode["progress"])
             self.goal_curriculum.update(succ)

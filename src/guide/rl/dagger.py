@@ -9,9 +9,12 @@ recurrent sequences as PPO does, from the stored initial recurrent state, with t
 compact (one frame per step) and in float16, and minimises the weighted squared error of the
 student's mean action to the label (steps that lead into a collision weighted up by
 ``collision_weight``, :func:`collision_weights`) plus ``estimation_coef`` times the anchor
-loss. The last ``buffer_rollouts`` rollouts form the aggregated data set; each iteration
-takes ``updates_per_iteration`` gradient steps on mini-batches drawn from it. The critics are
-not touched.
+loss. The env's curricula move only once ``beta`` is at most ``curriculum_beta`` (the
+teacher's successes are not the student's). The last ``buffer_rollouts`` rollouts form the
+aggregated data set; each iteration takes ``updates_per_iteration`` gradient steps on
+mini-batches drawn from it. With ``ema_decay`` the stage hands on a moving average of the
+weights instead of the last ones (the student acts with the current weights). The critics
+are not touched.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from torch import nn
 
 from guide.config.rl import DaggerConfig
 from guide.contracts import ACTOR_KEYS, TARGET_KEYS
+from guide.rl.checkpoint import CheckpointError
 from guide.rl.estimator import anchor_errors, freeze_estimator
 from guide.rl.stage import StageTrainer
 
@@ -113,6 +117,11 @@ class DaggerTrainer(StageTrainer):
         self.obs = env.reset()
         self.state = model.initial_state(env.num_envs, self.device)
         self.last_done = torch.ones(env.num_envs, dtype=torch.bool, device=self.device)
+        self.average = [p.detach().clone() for p in self.params] if cfg.ema_decay > 0 else None
+        """The moving average of :attr:`params` (``cfg.ema_decay``); None when off or handed on."""
+        self.last_weights: list[torch.Tensor] = []
+        """The current weights the average replaced at the end (:meth:`finish`), kept in the
+        last checkpoint under ``carried/last_weights`` (in :attr:`params` order)."""
 
     @property
     def beta(self) -> float:
@@ -132,6 +141,8 @@ class DaggerTrainer(StageTrainer):
             "last_done": self.last_done,
             "teacher": teacher,
             "buffer": list(self.buffer),
+            "average": self.average,
+            "last_weights": self.last_weights,
         }
 
     def load_carried_state(self, state: Mapping[str, Any]) -> None:
@@ -140,6 +151,22 @@ class DaggerTrainer(StageTrainer):
             self.teacher.load_state_dict(state["teacher"])
         self.buffer.clear()
         self.buffer.extend(state.get("buffer", []))
+        if self.average is not None:  # else averaging is off, or the stage already ended
+            self.average = state.get("average")
+            if self.average is not None and len(self.average) != len(self.params):
+                raise CheckpointError(f"the checkpoint averages {len(self.average)} tensors, "
+                                      f"this stage trains {len(self.params)}")  # fmt: skip
+        self.last_weights = list(state.get("last_weights") or [])
+
+    def finish(self) -> None:
+        """Hand on the moving average (``cfg.ema_decay``): it replaces the weights."""
+        if self.average is None:
+            return
+        with torch.no_grad():
+            self.last_weights = [p.detach().clone() for p in self.params]
+            for p, avg in zip(self.params, self.average, strict=True):
+                p.copy_(avg)
+        self.average = None
 
     # -- collection ------------------------------------------------------------------------------
     @torch.no_grad()
@@ -162,6 +189,8 @@ class DaggerTrainer(StageTrainer):
         }
         roll["depth_seq"][:nf] = depth.transpose(0, 1)
         beta = self.beta
+        if hasattr(env, "curricula"):
+            env.curricula = beta <= c.curriculum_beta
         stats: dict[str, float] = {}
         episodes: dict[str, list[torch.Tensor]] = {}
         collided = torch.zeros((t_len, n), dtype=torch.bool, device=dev)
@@ -252,6 +281,10 @@ class DaggerTrainer(StageTrainer):
         stats = self.collect()
         t1 = time.perf_counter()
         stats.update(self.update())
+        if self.average is not None:
+            with torch.no_grad():
+                for avg, p in zip(self.average, self.params, strict=True):
+                    avg.lerp_(p, 1.0 - self.cfg.ema_decay)
         t2 = time.perf_counter()
         samples = self.cfg.num_steps * self.env.num_envs
         self.samples += samples

@@ -130,6 +130,10 @@ class StageTrainer:
     def load_carried_state(self, state: Mapping[str, Any]) -> None:
         """Inverse of :meth:`carried_state`."""
 
+    def finish(self) -> None:
+        """Called once the stage reaches its end, before its last checkpoint: what the stage
+        hands on (for example averaged weights) goes into the model here."""
+
     # -- checkpoints ---------------------------------------------------------------------------
     @property
     def checkpoint_path(self) -> Path | None:
@@ -280,6 +284,8 @@ class StageTrainer:
                 if self.iteration % self.save_interval == 0:
                     self.save()
             self.complete = self.iteration >= self.iterations or out_of_budget()
+            if self.complete:
+                self.finish()
             self.save()
         finally:
             if bar is not None:

@@ -6,8 +6,8 @@
   weights; ``guide eval --checkpoint`` and ``guide export`` read it);
 - ``<name>.json``: its record. This holds the evaluation protocol and the metrics per setting,
   and the score, which is the mean SR over the protocol's settings. It also holds the lineage
-  (every run that improved it: iterations, samples, minutes, git hash, score) and the
-  accumulated training curve;
+  (every run that improved it: iterations, samples, minutes, git hash, score, seed and, for a
+  round trained here, its config overrides) and the accumulated training curve;
 - ``<name>-curve.png``, ``<name>-eval.md`` and ``<name>-<setting>_trajectories.png``: its
   figures.
 
@@ -308,6 +308,8 @@ def accumulate(
                 "minutes": round_minutes if history == [] else minutes,
                 "device": device,
                 "score": score,
+                "seed": int(ccfg.get("seed", seed)),
+                **({"overrides": dict(overrides or {})} if run_dir else {}),
             }
         )
         curve = list(record.get("curve", []))

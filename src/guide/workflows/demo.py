@@ -47,13 +47,15 @@ SHORT_BUDGET = {
     "dagger.teacher_hold_radius": 0.0,
     "dagger.teacher_behind": 4.0,
     "network.odometry_velocity": "command",
+    "dagger.ema_decay": 0.9,
 }
 """What the demo's own run changes in a recipe with a ``dagger`` stage (``DemoConfig.
 short_budget``), each measured on its 12 minutes (docs/training.md): four times as many
-gradient steps on mini-batches of a quarter the size (8 envs; the update of an iteration took
-2 s instead of 5), the field teacher without its two rules (the position-first approach and
-the turn commitment: labels a student learns later), and the odometry prior integrating the
-executed command (the velocity head is barely trained after one estimator collection)."""
+gradient steps on mini-batches of a quarter the size (8 envs), the field teacher without its
+two rules (the position-first approach and the turn commitment: labels a student learns
+later), the odometry prior integrating the executed command (the velocity head is barely
+trained after one estimator collection), and DAgger handing on the average of its weights
+over about its last 10 iterations instead of the last ones."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,8 +102,8 @@ class DemoConfig:
     short_budget: bool = True
     """Train with the short-budget settings (``guide.workflows.demo.SHORT_BUDGET``: four
     times the DAgger gradient steps on 8-env mini-batches, the field teacher without its two
-    rules, the odometry prior on the executed command) when the recipe has a ``dagger``
-    stage; off: the preset as it is."""
+    rules, the odometry prior on the executed command, the average of DAgger's last weights)
+    when the recipe has a ``dagger`` stage; off: the preset as it is."""
     set: tuple[str, ...] = ()
     """``KEY=VALUE`` overrides of the training config (``--set dagger.learning_rate=1e-3``),
     applied last (``stages`` among them before the time budget is split over them)."""
@@ -145,6 +147,9 @@ def train(cfg: DemoConfig, out: Path) -> tuple[Path, list[dict[str, float]]]:
     tcfg = train_config(cfg, out)
     device = torch.device(tcfg.runner.device if torch.cuda.is_available() else "cpu")
     result = run_recipe(tcfg, out / "run", device)
+    if result.stopped:
+        log.warning("training interrupted: evaluating the policy as it stands (a second "
+                    "signal ends the demo)")  # fmt: skip
     history = [{**row, "stage": stage} for stage, rows in result.history.items() for row in rows]
     return Path(result.checkpoint), history
 
