@@ -5,6 +5,8 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
     python scripts/accumulate.py --preset cpu --minutes 90 --commit  # a CPU round: DAgger + PPO
     python scripts/accumulate.py --preset cpu --candidate runs/<run>/last.pt          # score a finished run
     python scripts/accumulate.py --preset cpu --candidate runs/<run>/dagger.pt --fresh  # ... trained from scratch
+    python scripts/accumulate.py --preset cpu --models models/lineage-2  # a second lineage, from scratch
+    python scripts/accumulate.py --preset cpu --promote models/lineage-2  # ... ships when it scores higher
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import logging
 import sys
 
 from guide.config.base import parse_overrides
-from guide.workflows.accumulate import Protocol, accumulate
+from guide.workflows.accumulate import Protocol, accumulate, promote
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,8 +45,17 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="the --candidate was trained from scratch: if it ships, it starts a new lineage",
     )
+    p.add_argument(
+        "--promote",
+        metavar="DIR",
+        help="train nothing: ship DIR's model (another lineage's models folder) in place of "
+        "--models' when its record scores higher under the same protocol",
+    )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.promote:
+        res = promote(args.promote, args.preset, args.variant, args.models, commit=args.commit)
+        return _report(res)
     protocol = Protocol(tuple(args.settings.split(",")), args.episodes, args.layouts)
     res = accumulate(
         args.preset,
@@ -61,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
         fresh=args.fresh,
         overrides=parse_overrides(args.set),
     )
+    return _report(res)
+
+
+def _report(res) -> int:
     prev = "none" if res.previous is None else f"{res.previous:.1f} %"
     verdict = "shipped" if res.shipped else "kept the previous checkpoint"
     print(f"score {res.score:.1f} % (previous {prev}): {verdict}")

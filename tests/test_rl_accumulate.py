@@ -3,6 +3,7 @@ shipped checkpoint and ships only when it scores higher; shipped checkpoints loa
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import torch
@@ -174,3 +175,41 @@ def test_the_default_protocol_matches_the_shipped_record():
     record = Path(__file__).resolve().parents[1] / "models" / "cpu-full.json"
     assert Protocol().as_dict() == json.loads(record.read_text())["protocol"]
     assert Protocol(timeout_s=5.0).as_dict()["timeout_s"] == 5.0
+
+
+def test_a_second_lineage_replaces_the_shipped_model_only_when_it_scores_higher(tmp_path):
+    import pytest
+
+    from guide.workflows.accumulate import promote
+
+    def lineage(folder, score, minutes, protocol=PROTOCOL):
+        folder.mkdir()
+        (folder / "smoke-full.pt").write_bytes(f"weights {score}".encode())
+        (folder / "smoke-full-eval.md").write_text(f"{score}")
+        (folder / "smoke-full-cluttered-easy_trajectories.png").write_bytes(f"{score}".encode())
+        (folder / "smoke-fuller.pt").write_bytes(b"another model's")
+        lin = [{"minutes": minutes / 2, "samples_total": n} for n in (5, 9)]
+        rec = {"protocol": protocol.as_dict(), "score": score, "metrics": {}, "lineage": lin}
+        (folder / "smoke-full.json").write_text(json.dumps(rec))
+
+    models, second, third, other = (tmp_path / n for n in ("models", "two", "three", "other"))
+    lineage(models, 50.0, 200.0)
+    lineage(second, 60.0, 30.0)
+    lineage(third, 55.0, 20.0)
+    lineage(other, 99.0, 20.0, dataclasses.replace(PROTOCOL, episodes=3))
+    res = promote(second, "smoke", models_dir=models)
+    assert res.shipped and (res.score, res.previous) == (60.0, 50.0)
+    assert (models / "smoke-full.pt").read_bytes() == b"weights 60.0"
+    assert (models / "smoke-full-cluttered-easy_trajectories.png").read_bytes() == b"60.0"
+    record = json.loads((models / "smoke-full.json").read_text())
+    assert record["score"] == 60.0 and len(record["lineage"]) == 2
+    assert record["replaced"] == {"score": 50.0, "minutes": 200.0, "samples_total": 9}
+    assert (models / "smoke-fuller.pt").read_bytes() == b"another model's"  # not this name's
+
+    before = {p.name: p.read_bytes() for p in models.iterdir()}
+    assert not promote(third, "smoke", models_dir=models).shipped  # 55 does not beat 60
+    with pytest.raises(ValueError, match="protocol"):
+        promote(other, "smoke", models_dir=models)
+    with pytest.raises(FileNotFoundError, match="smoke-full.pt"):
+        promote(tmp_path / "none", "smoke", models_dir=models)
+    assert {p.name: p.read_bytes() for p in models.iterdir()} == before

@@ -21,7 +21,10 @@
    holds that protocol.
 5. Replace ``<name>.pt`` only when the candidate scores higher.
 
-With ``commit``, the new files are committed with git. ``scripts/accumulate.py`` is the command
+A lineage that started from scratch in another models folder (``--models models/lineage-2``)
+replaces the shipped one through :func:`promote` once its record scores higher under the same
+protocol; until then the two accumulate side by side. With ``commit``, the new files are
+committed with git. ``scripts/accumulate.py`` is the command
 line; a GPU session runs ``python scripts/accumulate.py --preset paper --device cuda --minutes
 50 --commit``.
 """
@@ -184,6 +187,146 @@ def _train_stages(
     return Path(result.checkpoint), history, run_dir
 
 
+@dataclasses.dataclass
+class _Round:
+    """What a round's training produced (:func:`_train_round`)."""
+
+    checkpoint: Path
+    history: list[dict[str, float]]
+    run_dir: Path
+    samples: int | None
+    """Samples of a staged run (None: a PPO run, counted from its iterations)."""
+
+
+def _train_round(
+    preset: str,
+    variant: str,
+    name: str,
+    shipped_pt: Path,
+    minutes: float,
+    device: str,
+    out: str | os.PathLike,
+    overrides: Mapping[str, Any] | None,
+    seed: int,
+    progress: bool,
+    stages: Sequence[str] | None,
+) -> _Round:
+    """Train one round of ``preset`` for ``minutes``, from ``shipped_pt`` when it exists."""
+    from guide.config.base import override
+    from guide.config.rl import get_train_config
+    from guide.workflows.recipe import run_totals, with_time_budget
+
+    cfg = get_train_config(preset)
+    over: dict[str, Any] = {
+        "variant": variant,
+        "seed": seed,
+        "runner.device": device,
+        "runner.iterations": 10**9,
+        "runner.progress": progress,
+        "runner.run_name": f"{name}-accumulate-{_dt.datetime.now(_dt.timezone.utc):%Y%m%d-%H%M%S}",
+        "runner.out": str(out),
+    }
+    if tuple(cfg.stages) == ("ppo",):
+        cfg = with_time_budget(cfg, minutes)  # staged rounds split it in _train_stages
+    cfg = override(cfg, {**over, **(overrides or {})})
+    if tuple(cfg.stages) == ("ppo",):
+        return _Round(*_train_ppo(cfg, shipped_pt, device), samples=None)
+    checkpoint, history, run_dir = _train_stages(cfg, shipped_pt, device, minutes, stages)
+    return _Round(checkpoint, history, run_dir, run_totals(run_dir)[0])
+
+
+def _previous_score(
+    shipped_pt: Path, record: Mapping[str, Any], protocol: Protocol, device: str
+) -> float | None:
+    """The shipped checkpoint's score under ``protocol``: from its record when that holds the
+    same protocol, else evaluated; None when nothing is shipped."""
+    if not shipped_pt.is_file():
+        return None
+    if record.get("protocol") == protocol.as_dict() and "score" in record:
+        return float(record["score"])
+    return _score(_evaluate(shipped_pt, protocol, device))
+
+
+def _lineage_entry(
+    cand: Mapping[str, Any],
+    candidate: Path,
+    base_samples: int,
+    base_iteration: int,
+    trained: _Round | None,
+    minutes: float,
+    device: str,
+    score: float,
+    seed: int,
+    overrides: Mapping[str, Any] | None,
+) -> dict[str, Any]:
+    """The lineage row of a candidate that ships: what trained it and what it scored."""
+    from guide.workflows.recipe import run_totals
+
+    ccfg = cand["config"]
+    samples, run_minutes = (trained.samples if trained else None), None
+    if samples is None and tuple(ccfg.get("stages", ["ppo"])) != ("ppo",):
+        # a finished staged run: count its stages up to the candidate's
+        samples, run_minutes = run_totals(candidate.parent, cand.get("stage", "ppo"))
+    if samples is None:  # plain PPO resumed from the shipped iteration
+        its = int(cand["iteration"]) - base_iteration
+        samples = max(its, 0) * _samples_per_iteration(cand)
+    return {
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "git": cand.get("git_hash", ""),
+        "run_dir": str(trained.run_dir) if trained else str(candidate),
+        "iteration": int(cand["iteration"]),
+        "samples_total": base_samples + samples,
+        "stages": list(ccfg.get("stages", ["ppo"])),
+        "minutes": minutes if trained and trained.history else run_minutes,
+        "device": device,
+        "score": score,
+        "seed": int(ccfg.get("seed", seed)),
+        **({"overrides": dict(overrides or {})} if trained else {}),
+    }
+
+
+def _samples_per_iteration(cand: Mapping[str, Any]) -> int:
+    return (
+        int(cand["config"]["ppo"]["num_steps"])
+        * int(cand["meta"].get("num_envs", 1))
+        * int(cand["meta"].get("world_size", 1))
+    )
+
+
+def _write_figures(
+    models: Path,
+    name: str,
+    curve: Sequence[Mapping[str, float]],
+    metrics: dict,
+    protocol: Protocol,
+    plots: Path,
+) -> list[Path]:
+    """``<name>-curve.png``, ``<name>-eval.md`` and the trajectory plots; the files written."""
+    from guide.eval.report import write_results
+
+    files = []
+    curve_png = _save_curve(curve, models / f"{name}-curve.png")
+    if curve_png:
+        files.append(curve_png)
+    eval_md = models / f"{name}-eval.md"
+    write_results(
+        {f"GUIDE ({name})": metrics}, None, eval_md, extra={"protocol": protocol.as_dict()}
+    )
+    files.append(eval_md)
+    for png in sorted(plots.glob("*_trajectories.png")):
+        dst = models / f"{name}-{png.name}"
+        shutil.copyfile(png, dst)
+        files.append(dst)
+    return files
+
+
+def _commit(models: Path, files: Sequence[Path], message: str) -> None:
+    root = Path(git("rev-parse", "--show-toplevel", cwd=models))
+    rel = [str(f.resolve().relative_to(root)) for f in files]
+    git("add", *rel, cwd=root)
+    git("commit", "-m", message, "--", *rel, cwd=root)
+
+
 def accumulate(
     preset: str,
     variant: str = "full",
@@ -220,11 +363,7 @@ def accumulate(
         fresh: the ``candidate`` was trained from scratch, not from the shipped model: if it
             ships, its run starts a new lineage (and record) instead of extending the old one.
     """
-    from guide.config.base import override
-    from guide.config.rl import get_train_config
-    from guide.eval.report import write_results
     from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
-    from guide.workflows.recipe import run_totals, with_time_budget
 
     protocol = protocol or Protocol()
     models = Path(models_dir)
@@ -233,39 +372,13 @@ def accumulate(
     shipped_pt, record_path = models / f"{name}.pt", models / f"{name}.json"
     record: dict[str, Any] = json.loads(record_path.read_text()) if record_path.is_file() else {}
 
-    run_dir: Path | None = None
-    history: list[dict[str, float]] = []
-    round_samples: int | None = None
-    round_minutes: float | None = None
+    trained = None
     if candidate is None:
-        cfg = get_train_config(preset)
-        over: dict[str, Any] = {
-            "variant": variant,
-            "seed": seed,
-            "runner.device": device,
-            "runner.iterations": 10**9,
-            "runner.progress": progress,
-            "runner.run_name": f"{name}-accumulate-{_dt.datetime.now(_dt.timezone.utc):%Y%m%d-%H%M%S}",
-            "runner.out": str(out),
-        }
-        if tuple(cfg.stages) == ("ppo",):
-            cfg = with_time_budget(cfg, minutes)  # staged rounds split it in _train_stages
-        cfg = override(cfg, {**over, **(overrides or {})})
-        if tuple(cfg.stages) == ("ppo",):
-            candidate, history, run_dir = _train_ppo(cfg, shipped_pt, device)
-        else:
-            candidate, history, run_dir = _train_stages(cfg, shipped_pt, device, minutes, stages)
-            round_samples = run_totals(run_dir)[0]
+        trained = _train_round(preset, variant, name, shipped_pt, minutes, device, out,
+                               overrides, seed, progress, stages)  # fmt: skip
+        candidate = trained.checkpoint
+    candidate = Path(candidate)
     cand = load_checkpoint(candidate)
-    ccfg = cand["config"]
-    samples_per_it = (
-        int(ccfg["ppo"]["num_steps"])
-        * int(cand["meta"].get("num_envs", 1))
-        * int(cand["meta"].get("world_size", 1))
-    )
-    if round_samples is None and tuple(ccfg.get("stages", ["ppo"])) != ("ppo",):
-        # a finished staged run: count its stages up to the candidate's
-        round_samples, round_minutes = run_totals(Path(candidate).parent, cand.get("stage", "ppo"))
     if fresh:
         record = {}
 
@@ -275,47 +388,24 @@ def accumulate(
         plots = tmp / "plots"
         metrics = _evaluate(cand_pt, protocol, device, plots)
         score = _score(metrics)
-        previous: float | None = None
-        if shipped_pt.is_file():
-            if record.get("protocol") == protocol.as_dict() and "score" in record:
-                previous = float(record["score"])
-            else:
-                previous = _score(_evaluate(shipped_pt, protocol, device))
-        log.info(
-            "candidate %s: score %.1f %% (previous %s)",
-            candidate,
-            score,
-            "none" if previous is None else f"{previous:.1f} %",
-        )
+        previous = _previous_score(shipped_pt, record, protocol, device)
+        was = "none" if previous is None else f"{previous:.1f} %"
+        log.info("candidate %s: score %.1f %% (previous %s)", candidate, score, was)
+        run_dir = trained.run_dir if trained else None
         if previous is not None and score <= previous:
             return RoundResult(False, score, previous, metrics, [], run_dir)
 
         os.replace(cand_pt, shipped_pt)
-        files = [shipped_pt, record_path]
         lineage = list(record.get("lineage", []))
         base_samples = int(lineage[-1]["samples_total"]) if lineage else 0
-        if round_samples is None:  # plain PPO resumed from the shipped iteration
-            its = int(cand["iteration"]) - int(lineage[-1]["iteration"] if lineage else 0)
-            round_samples = max(its, 0) * samples_per_it
-        lineage.append(
-            {
-                "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                "git": cand.get("git_hash", ""),
-                "run_dir": str(run_dir) if run_dir else str(candidate),
-                "iteration": int(cand["iteration"]),
-                "samples_total": base_samples + round_samples,
-                "stages": list(ccfg.get("stages", ["ppo"])),
-                "minutes": round_minutes if history == [] else minutes,
-                "device": device,
-                "score": score,
-                "seed": int(ccfg.get("seed", seed)),
-                **({"overrides": dict(overrides or {})} if run_dir else {}),
-            }
-        )
+        base_iteration = int(lineage[-1]["iteration"]) if lineage else 0
+        lineage.append(_lineage_entry(cand, candidate, base_samples, base_iteration, trained,
+                                      minutes, device, score, seed, overrides))  # fmt: skip
         curve = list(record.get("curve", []))
-        if history:
-            every = max(1, len(history) // 200)
-            curve += _curve_points(history, samples_per_it, base_samples, every)
+        if trained and trained.history:
+            every = max(1, len(trained.history) // 200)
+            per_it = _samples_per_iteration(cand)
+            curve += _curve_points(trained.history, per_it, base_samples, every)
         new_record = {
             **record,  # keys this code does not write (notes, eval curves) carry over
             "name": name,
@@ -328,32 +418,67 @@ def accumulate(
             "curve": curve,
         }
         record_path.write_text(json.dumps(new_record, indent=1, default=float))
-        curve_png = _save_curve(curve, models / f"{name}-curve.png")
-        if curve_png:
-            files.append(curve_png)
-        eval_md = models / f"{name}-eval.md"
-        write_results(
-            {f"GUIDE ({name})": metrics}, None, eval_md, extra={"protocol": protocol.as_dict()}
-        )
-        files.append(eval_md)
-        for png in sorted(plots.glob("*_trajectories.png")):
-            dst = models / f"{name}-{png.name}"
-            shutil.copyfile(png, dst)
-            files.append(dst)
+        figures = _write_figures(models, name, curve, metrics, protocol, plots)
+        files = [shipped_pt, record_path, *figures]
         if commit:
-            root = Path(git("rev-parse", "--show-toplevel", cwd=models))
-            rel = [str(f.resolve().relative_to(root)) for f in files]
-            git("add", *rel, cwd=root)
-            git(
-                "commit",
-                "-m",
-                f"models: {name} scores {score:.1f} % SR "
-                f"(was {'none' if previous is None else f'{previous:.1f} %'}), "
-                f"iteration {int(cand['iteration'])}",
-                "--",
-                *rel,
-                cwd=root,
-            )
+            _commit(models, files, f"models: {name} scores {score:.1f} % SR (was {was}), "
+                                   f"iteration {int(cand['iteration'])}")  # fmt: skip
         return RoundResult(True, score, previous, metrics, files, run_dir)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def promote(
+    source_dir: str | os.PathLike,
+    preset: str,
+    variant: str = "full",
+    models_dir: str | os.PathLike = "models",
+    commit: bool = False,
+) -> RoundResult:
+    """Ship another lineage's model: ``source_dir/<name>.*`` (a models folder that
+    :func:`accumulate` rounds built up from scratch) replaces ``models_dir/<name>.*`` when its
+    record scores higher under the same protocol. Its files are copied as they are (record,
+    figures), the record gaining ``replaced``: the score, minutes and samples of the lineage
+    it replaced (which stays in git history). Nothing is evaluated again."""
+    name = f"{preset}-{variant}"
+    src, models = Path(source_dir), Path(models_dir)
+    source_record = src / f"{name}.json"
+    if not source_record.is_file() or not (src / f"{name}.pt").is_file():
+        raise FileNotFoundError(f"{src} holds no {name}.pt and {name}.json to promote")
+    record = json.loads(source_record.read_text())
+    target = models / f"{name}.json"
+    old: dict[str, Any] = json.loads(target.read_text()) if target.is_file() else {}
+    if old and old.get("protocol") != record.get("protocol"):
+        raise ValueError(
+            f"{source_record} was scored under {record.get('protocol')}, {target} under "
+            f"{old.get('protocol')}: score one under the other's protocol first "
+            "(accumulate --candidate)"
+        )
+    score, previous = float(record["score"]), (float(old["score"]) if old else None)
+    log.info("%s scores %.1f %% (shipped: %s)", src / name, score, previous)
+    if previous is not None and score <= previous:
+        return RoundResult(False, score, previous, record.get("metrics", {}), [], None)
+    if old:
+        lineage = old.get("lineage", [])
+        record["replaced"] = {
+            "score": previous,
+            "minutes": sum(float(r.get("minutes") or 0.0) for r in lineage),
+            "samples_total": int(lineage[-1]["samples_total"]) if lineage else 0,
+        }
+    models.mkdir(parents=True, exist_ok=True)
+    files = []
+    for path in sorted(src.glob(f"{name}[.-]*")):
+        if path.suffix not in (".pt", ".json", ".png", ".md") or path == source_record:
+            continue
+        dst = models / path.name
+        shutil.copyfile(path, dst.with_name(f".{path.name}.tmp"))
+        os.replace(dst.with_name(f".{path.name}.tmp"), dst)
+        files.append(dst)
+    tmp = target.with_name(f".{target.name}.tmp")
+    tmp.write_text(json.dumps(record, indent=1, default=float))
+    os.replace(tmp, target)
+    files.append(target)
+    if commit:
+        was = "none" if previous is None else f"{previous:.1f} %"
+        _commit(models, files, f"models: {name} from {src} scores {score:.1f} % SR (was {was})")
+    return RoundResult(True, score, previous, record.get("metrics", {}), files, None)
