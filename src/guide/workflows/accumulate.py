@@ -24,9 +24,8 @@
 A lineage that started from scratch in another models folder (``--models models/lineage-2``)
 replaces the shipped one through :func:`promote` once its record scores higher under the same
 protocol; until then the two accumulate side by side. With ``commit``, the new files are
-committed with git. ``scripts/accumulate.py`` is the command
-line; a GPU session runs ``python scripts/accumulate.py --preset paper --device cuda --minutes
-50 --commit``.
+committed with git. ``scripts/accumulate.py`` is the command line; a GPU session runs
+``python scripts/accumulate.py --preset paper --device cuda --minutes 50 --commit``.
 """
 
 from __future__ import annotations
