@@ -16,7 +16,7 @@ import logging
 import sys
 
 from guide.config.base import parse_overrides
-from guide.workflows.accumulate import Protocol, accumulate, promote
+from guide.workflows.accumulate import Protocol, RoundResult, accumulate, promote
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,10 +75,15 @@ def main(argv: list[str] | None = None) -> int:
     return _report(res)
 
 
-def _report(res) -> int:
+def _report(res: RoundResult) -> int:
+    """Print what a round did; the exit status."""
     prev = "none" if res.previous is None else f"{res.previous:.1f} %"
     verdict = "shipped" if res.shipped else "kept the previous checkpoint"
     print(f"score {res.score:.1f} % (previous {prev}): {verdict}")
+    for setting, m in res.metrics.items():
+        keys = ("sr", "cr", "at_s", "mte_target_m")
+        figures = (f"{k} {m[k]:.3g}" for k in keys if m.get(k) is not None)
+        print(f"  {setting}: {', '.join(figures)}")
     for f in res.files:
         print(f"  {f}")
     return 0
