@@ -116,6 +116,10 @@ def _score(metrics: Mapping[str, Mapping[str, Any]]) -> float:
     return float(sum(m["sr"] for m in metrics.values()) / max(len(metrics), 1))
 
 
+def _score_text(score: float | None) -> str:
+    return "none" if score is None else f"{score:.1f} %"
+
+
 def _curve_points(
     history: Sequence[Mapping[str, float]], samples_per_it: int, base_samples: int, every: int
 ) -> list[dict[str, float]]:
@@ -388,7 +392,7 @@ def accumulate(
         metrics = _evaluate(cand_pt, protocol, device, plots)
         score = _score(metrics)
         previous = _previous_score(shipped_pt, record, protocol, device)
-        was = "none" if previous is None else f"{previous:.1f} %"
+        was = _score_text(previous)
         log.info("candidate %s: score %.1f %% (previous %s)", candidate, score, was)
         run_dir = trained.run_dir if trained else None
         if previous is not None and score <= previous:
@@ -454,7 +458,7 @@ def promote(
             "(accumulate --candidate)"
         )
     score, previous = float(record["score"]), (float(old["score"]) if old else None)
-    log.info("%s scores %.1f %% (shipped: %s)", src / name, score, previous)
+    log.info("%s scores %.1f %% (shipped: %s)", src / name, score, _score_text(previous))
     if previous is not None and score <= previous:
         return RoundResult(False, score, previous, record.get("metrics", {}), [], None)
     if old:
@@ -469,15 +473,15 @@ def promote(
     for path in sorted(src.glob(f"{name}[.-]*")):
         if path.suffix not in (".pt", ".json", ".png", ".md") or path == source_record:
             continue
-        dst = models / path.name
-        shutil.copyfile(path, dst.with_name(f".{path.name}.tmp"))
-        os.replace(dst.with_name(f".{path.name}.tmp"), dst)
+        dst, part = models / path.name, models / f".{path.name}.tmp"
+        shutil.copyfile(path, part)
+        os.replace(part, dst)
         files.append(dst)
     tmp = target.with_name(f".{target.name}.tmp")
     tmp.write_text(json.dumps(record, indent=1, default=float))
     os.replace(tmp, target)
     files.append(target)
     if commit:
-        was = "none" if previous is None else f"{previous:.1f} %"
+        was = _score_text(previous)
         _commit(models, files, f"models: {name} from {src} scores {score:.1f} % SR (was {was})")
     return RoundResult(True, score, previous, record.get("metrics", {}), files, None)
