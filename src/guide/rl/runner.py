@@ -332,8 +332,13 @@ class Runner:
         ``path`` defaults to ``<run_dir>/last.pt``; returns the path written (None on ranks
         other than 0 or without a run directory and path)."""
         ckpt = self.checkpoint_dict()
-        if not self.dist.is_main:
-            return None
+        written = self._write(ckpt, path) if self.dist.is_main else None
+        # no rank moves on, or exits and tears the process group down, while rank 0 still
+        # receives the gathered state or writes it (a gloo rank that left early aborted once)
+        self.dist.barrier()
+        return written
+
+    def _write(self, ckpt: Mapping[str, Any], path: str | Path | None) -> Path | None:
         if path is None:
             if self.run_dir is None:
                 return None
