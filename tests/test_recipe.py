@@ -67,6 +67,19 @@ def test_estimator_env_has_no_depth_and_the_evaluation_length():
     env = make_env(ecfg, num_envs=2, seed=0)
     obs = env.reset()
     assert env.renderer is None and not obs["depth"].any()
+    assert ecfg.locomotion == SMOKE.env.locomotion  # the height bob as the benchmark's
+
+
+def test_only_the_estimator_stage_draws_the_height_bob_it_is_given():
+    est = dataclasses.replace(EST, height_amplitude_scale=(0.5, 2.0), height_phase_jitter=3.0)
+    cfg = _cfg(estimator=est)
+    loco = stage_env_config(cfg, "estimator").locomotion
+    assert loco.height_amplitude_scale == (0.5, 2.0) and loco.height_phase_jitter == 3.0
+    assert stage_env_config(cfg, "dagger").locomotion == SMOKE.env.locomotion
+    for bad in ({"height_amplitude_scale": (2.0, 1.0)}, {"height_amplitude_scale": (-1.0, 1.0)},
+                {"height_phase_jitter": -0.1}):  # fmt: skip
+        with pytest.raises(ConfigError, match="height"):
+            dataclasses.replace(EST, **bad)
 
 
 def test_estimator_loss_falls_on_a_fixed_batch():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -16,6 +17,9 @@ from guide.robot.surrogate import SurrogateLocomotion
 
 S = PROPRIO_SLICES
 NOISELESS = LocomotionConfig().noiseless()
+JITTERED_BOB = dataclasses.replace(
+    NOISELESS, height_amplitude_scale=(0.5, 2.0), height_phase_jitter=math.pi
+)
 
 
 def _run(loco, cmd, steps):
@@ -246,6 +250,23 @@ def test_reset_redraws_randomization_per_episode():
     assert torch.equal(loco.gain[0], gain0[0]) and not torch.equal(loco.gain[1], gain0[1])
 
 
+def test_height_bob_drawn_per_episode_and_carried_by_the_legs():
+    """A jittered bob: amplitude and phase offset per episode (the default: fixed); the legs
+    carry it (test_joints_follow_the_actual_base_motion runs with it too)."""
+    h = NOISELESS.height_amplitude
+    assert torch.all(SurrogateLocomotion(NOISELESS, 8, "cpu", 0).bob_amp == h)
+    loco = SurrogateLocomotion(JITTERED_BOB, 64, "cpu", 0)
+    amp, phase = loco.bob_amp.clone(), loco.bob_phase.clone()
+    assert 0.5 * h <= float(amp.min()) < float(amp.max()) <= 2 * h
+    assert float(phase.abs().max()) <= math.pi and float(phase.std()) > 1.0
+    loco.reset(torch.tensor([0]), torch.zeros(1, 3))
+    assert amp[0] != loco.bob_amp[0] and torch.equal(amp[1:], loco.bob_amp[1:])
+    cmd = torch.tensor([[0.8, 0.0, 0.0]]).expand(64, 3)
+    heights = torch.stack([out.base_pos_w[:, 2] for out in _run(loco, cmd, 20)][10:])
+    spread = heights.std(0)  # per env: the bob's amplitude differs
+    assert float(spread.max()) > 2 * float(spread.min())
+
+
 def _ridge_r2(x_tr, y_tr, x_te, y_te, lam=1e-2):
     mu, sd = x_tr.mean(0), x_tr.std(0) + 1e-6
     a = torch.cat([(x_tr - mu) / sd, torch.ones(len(x_tr), 1)], 1).double()
@@ -324,10 +345,11 @@ def test_joint_motion_stays_smooth_under_command_steps():
     assert torch.all(out.torques.abs() <= LocomotionConfig().torque_limit)
 
 
-def test_joints_follow_the_actual_base_motion():
+@pytest.mark.parametrize("cfg", [NOISELESS, JITTERED_BOB], ids=["bob", "jittered-bob"])
+def test_joints_follow_the_actual_base_motion(cfg):
     """FK of the reported joints, placed at the actual base pose, keeps stance feet fixed in the
     world (also while a wall blocks the base) and puts them on the floor."""
-    loco = SurrogateLocomotion(NOISELESS, 2, "cpu", 0, collision=_wall_map(2))
+    loco = SurrogateLocomotion(cfg, 2, "cpu", 0, collision=_wall_map(2))
     loco.reset(torch.arange(2), torch.tensor([[2.2, 6.0, 0.3], [5.0, 3.0, -1.0]]))
     cmd = torch.tensor([[0.8, 0.2, 0.3], [0.5, -0.3, -0.4]])
     t = torch.zeros(2)

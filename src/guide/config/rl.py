@@ -185,6 +185,14 @@ class EstimatorConfig:
     every collection runs on each and the mini-batches mix them, so the estimator learns the
     proprioception of each (the MuJoCo backend's legs slip and its base bobs as physics makes
     it; the surrogate's do not) without forgetting the other. Several need ``restart``."""
+    height_amplitude_scale: tuple[float, float] = (1.0, 1.0)
+    """The stage's surrogate envs draw the base's height bob per episode with this amplitude
+    factor and ...  (``LocomotionConfig.height_amplitude_scale``; the other stages and the
+    benchmark keep ``env.locomotion``'s)"""
+    height_phase_jitter: float = 0.0
+    """... this phase offset [rad] (``LocomotionConfig.height_phase_jitter``): a bob that is
+    not a fixed function of the gait phase, so the velocity head has to read the height off
+    the legs, as it must on MuJoCo."""
 
     def __post_init__(self) -> None:
         for name in ("num_envs", "num_steps", "num_epochs", "num_mini_batches"):
@@ -200,6 +208,10 @@ class EstimatorConfig:
                               "choose from 'surrogate', 'mujoco'")  # fmt: skip
         if len(self.backends) > 1 and not self.restart:
             raise ConfigError("estimator.backends with several backends needs estimator.restart")
+        scale = tuple(self.height_amplitude_scale)
+        if len(scale) != 2 or not 0 <= scale[0] <= scale[1] or self.height_phase_jitter < 0:
+            raise ConfigError("estimator.height_amplitude_scale must be (low, high) with "
+                              "0 <= low <= high, and height_phase_jitter >= 0")  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)

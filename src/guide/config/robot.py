@@ -109,6 +109,12 @@ class LocomotionConfig:
     """Pitch oscillation at twice the stepping frequency while trotting [rad]."""
     height_amplitude: float = 0.004
     """Base height oscillation at twice the stepping frequency while trotting [m]."""
+    height_amplitude_scale: tuple[float, float] = (1.0, 1.0)
+    """Per-episode factor ``U(low, high)`` on ``height_amplitude``; (1, 1): the fixed bob."""
+    height_phase_jitter: float = 0.0
+    """Per-episode offset ``U(-j, j)`` of the height bob's phase against the gait's [rad]. With
+    0 the height is a fixed function of the gait phase; physics (MuJoCo) does not keep to one,
+    so an estimator trained on a jittered bob has to read the height from the legs instead."""
     pitch_per_acc: float = 0.01
     """Nose-up pitch per m/s^2 of forward acceleration [rad / (m/s^2)]."""
     roll_per_acc: float = 0.01
@@ -166,6 +172,7 @@ class LocomotionConfig:
         _check_range(name, "lin_acc_max", self.lin_acc_max, lo=1e-3)
         _check_range(name, "yaw_acc_max", self.yaw_acc_max, lo=1e-3)
         _check_range(name, "footprint_x", self.footprint_x)
+        _check_range(name, "height_amplitude_scale", self.height_amplitude_scale, lo=0.0)
         if self.footprint_half_width <= 0 or self.footprint_spacing <= 0:
             raise ConfigError(f"{name}: footprint_half_width and footprint_spacing must be > 0")
         if min(self.twist_noise_tau, self.tilt_tau, self.kp, self.fall_impact_speed) <= 0:
@@ -183,6 +190,7 @@ class LocomotionConfig:
             "gravity_noise",
             "joint_pos_noise",
             "joint_vel_noise",
+            "height_phase_jitter",
         ):
             if getattr(self, f) < 0:
                 raise ConfigError(f"{name}.{f} must be >= 0, got {getattr(self, f)}")

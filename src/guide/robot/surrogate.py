@@ -74,7 +74,8 @@ _U_TAU, _U_LIN, _U_YAW, _U_GAIN, _U_BIAS, _U_GYRO, _U_PHASE, _U_OFF, _U_STRIDE =
     13,
     14,
 )
-_NUM_UNIFORMS = 15
+_U_BOB_AMP, _U_BOB_PHASE = 15, 16  # each column hashes on its own: adding these changed no other
+_NUM_UNIFORMS = 17
 # collision candidates, in order of preference: which of the block's (dx, dy, dyaw) each keeps.
 # "slide 1" keeps the larger of |dx|, |dy| (resolved per env), "slide 2" the other one.
 _CAND_TRANS = ("full", "slide1", "slide2", "full", "slide1", "slide2", "none", "none")
@@ -190,6 +191,8 @@ class SurrogateLocomotion:
         self.gyro_bias = torch.zeros(n, 3, **f32)
         self.noise_off = torch.zeros(n, dtype=torch.int64, device=dev)
         self.noise_stride = torch.ones(n, dtype=torch.int64, device=dev)
+        self.bob_amp = torch.full((n, 1), cfg.height_amplitude, **f32)
+        self.bob_phase = torch.zeros(n, 1, **f32)
         self.reset(torch.arange(n, device=dev), torch.zeros(n, 3, **f32))
 
     # ------------------------------------------------------------------------------------------
@@ -226,7 +229,7 @@ class SurrogateLocomotion:
         """Place envs standing still at ``pose_w (M, 3) = [x, y, yaw]`` (world; m, rad).
 
         Draws the per-episode randomization (lag, acceleration limits, gains, biases, gait
-        phase, noise stream) of those envs: from ``episode_keys (M,)`` (int64 in [0, 2^32))
+        phase, height bob, noise stream) of those envs: from ``episode_keys (M,)`` (int64 in [0, 2^32))
         when given (a pure function of the key: the same for any env slot), else from
         ``(seed, global env id, the env's episode count)``.
         """
@@ -259,6 +262,9 @@ class SurrogateLocomotion:
         self.gyro_bias[ids] = c.gyro_bias * (2 * u[:, _U_GYRO] - 1)
         self.noise_off[ids] = (u[:, _U_OFF] * _NOISE_ROWS).to(torch.int64) % _NOISE_ROWS
         self.noise_stride[ids] = 2 * (u[:, _U_STRIDE] * (_NOISE_ROWS // 2)).to(torch.int64) + 1
+        bob = c.height_amplitude * between(c.height_amplitude_scale, u[:, _U_BOB_AMP])
+        self.bob_amp[ids] = bob[:, None]
+        self.bob_phase[ids] = (c.height_phase_jitter * (2 * u[:, _U_BOB_PHASE] - 1))[:, None]
         zeros3 = torch.zeros(m, 3, device=self.device)
         self.xy[ids] = pose[:, :2]
         self.yaw[ids] = _wrap(pose[:, 2])
@@ -636,7 +642,7 @@ class SurrogateLocomotion:
         ang = 2 * math.pi * plan.phase
         roll = c.roll_amplitude * act * torch.sin(ang) + tilt[..., 0]
         pitch = c.pitch_amplitude * act * torch.sin(2 * ang) + tilt[..., 1]
-        height = self._stand_h + c.height_amplitude * act * torch.cos(2 * ang)
+        height = self._stand_h + self.bob_amp * act * torch.cos(2 * ang + self.bob_phase)
         return roll, pitch, height
 
     def _angular_velocity(

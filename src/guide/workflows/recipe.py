@@ -115,15 +115,22 @@ def stage_env_config(cfg: TrainConfig, stage: str, backend: str = ""):
     """The env config a stage trains in: the estimator's renders no depth and has the stage's
     episode length (an episode still ends shortly after success, as the benchmark's do, so
     the estimator sees as many starts as late states) and, given, the locomotion ``backend``
-    (one of ``estimator.backends``); the others use ``cfg.env``."""
+    (one of ``estimator.backends``) and height bob; the others use ``cfg.env``."""
     if stage != "estimator":
         return cfg.env
+    est = cfg.estimator
+    locomotion = dataclasses.replace(
+        cfg.env.locomotion,
+        height_amplitude_scale=est.height_amplitude_scale,
+        height_phase_jitter=est.height_phase_jitter,
+    )
     return dataclasses.replace(
         cfg.env,
         render_depth=False,
-        episode_length_s=cfg.estimator.episode_length_s,
-        randomize_first_time_limit=not cfg.estimator.restart,
+        episode_length_s=est.episode_length_s,
+        randomize_first_time_limit=not est.restart,
         locomotion_backend=backend or cfg.env.locomotion_backend,
+        locomotion=locomotion,
     )
 
 
