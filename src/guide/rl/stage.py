@@ -117,6 +117,7 @@ class StageTrainer:
         self.last_checkpoint: Path | None = None
         self._stop = False
         self._writer = None
+        self._git = git_hash()  # the code the run started with, not the tree at each save
 
     # -- to implement ------------------------------------------------------------------------
     def iterate(self) -> dict[str, float]:
@@ -154,7 +155,7 @@ class StageTrainer:
             "model": to_cpu(self.model.state_dict()),
             "optimizer": to_cpu(self.optimizer.state_dict()),
             "config": self.config_dict,
-            "git_hash": git_hash(),
+            "git_hash": self._git,
             "meta": {
                 "obs_shapes": {k: list(v) for k, v in dict(self.env.obs_shapes).items()},
                 "value_groups": list(self.value_groups),
