@@ -82,6 +82,15 @@ def test_only_the_estimator_stage_draws_the_height_bob_it_is_given():
             dataclasses.replace(EST, **bad)
 
 
+def test_stage_checkpoint_names_the_code_the_run_started_with(monkeypatch):
+    import guide.rl.stage
+
+    monkeypatch.setattr(guide.rl.stage, "git_hash", lambda: "at-start")
+    tr = _estimator(_cfg())
+    monkeypatch.setattr(guide.rl.stage, "git_hash", lambda: "committed-meanwhile")
+    assert tr.checkpoint_dict()["git_hash"] == "at-start"
+
+
 def test_estimator_loss_falls_on_a_fixed_batch():
     tr = _estimator(_cfg(estimator=dataclasses.replace(EST, learning_rate=3e-3)))
     obs_seq, done_prev, h0, _ = tr.collect()
