@@ -187,7 +187,7 @@ class EstimatorConfig:
     it; the surrogate's do not) without forgetting the other. Several need ``restart``."""
     height_amplitude_scale: tuple[float, float] = (1.0, 1.0)
     """The stage's surrogate envs draw the base's height bob per episode with this amplitude
-    factor and ...  (``LocomotionConfig.height_amplitude_scale``; the other stages and the
+    factor and ... (``LocomotionConfig.height_amplitude_scale``; the other stages and the
     benchmark keep ``env.locomotion``'s)"""
     height_phase_jitter: float = 0.0
     """... this phase offset [rad] (``LocomotionConfig.height_phase_jitter``): a bob that is
