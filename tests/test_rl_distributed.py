@@ -40,7 +40,6 @@ def _worker(rank: int, world: int, port: int, out_dir: str) -> None:
             {"init": init, "final": final, "obs0": obs0, "lr": run.ppo.learning_rate},
             os.path.join(out_dir, f"rank{rank}.pt"),
         )
-        dist.barrier()
     finally:
         dist.destroy_process_group()
 

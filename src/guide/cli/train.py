@@ -185,7 +185,6 @@ def _run_ppo(cfg: TrainConfig, plan, ctx, device, ckpt, resume: str | None) -> i
     )  # fmt: skip
     try:
         runner.learn()
-        ctx.barrier()  # every rank done before the process group goes
     except TrainingStopped as err:
         log.error("%s", err)
         return FAILURE

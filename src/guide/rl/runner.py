@@ -300,6 +300,9 @@ class Runner:
 
             ranks: list[Any] | None = [None] * self.dist.world_size if self.dist.is_main else None
             dist.gather_object(rank_state, ranks, dst=0)
+            # no rank moves on, or exits and tears the group down, before rank 0 holds every
+            # rank's state (a gloo rank that left early aborted once)
+            dist.barrier()
         else:
             ranks = [rank_state]
         return {
@@ -332,13 +335,8 @@ class Runner:
         ``path`` defaults to ``<run_dir>/last.pt``; returns the path written (None on ranks
         other than 0 or without a run directory and path)."""
         ckpt = self.checkpoint_dict()
-        written = self._write(ckpt, path) if self.dist.is_main else None
-        # no rank moves on, or exits and tears the process group down, while rank 0 still
-        # receives the gathered state or writes it (a gloo rank that left early aborted once)
-        self.dist.barrier()
-        return written
-
-    def _write(self, ckpt: Mapping[str, Any], path: str | Path | None) -> Path | None:
+        if not self.dist.is_main:
+            return None
         if path is None:
             if self.run_dir is None:
                 return None
