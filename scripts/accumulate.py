@@ -7,6 +7,7 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
     python scripts/accumulate.py --preset cpu --candidate runs/<run>/dagger.pt --fresh  # ... trained from scratch
     python scripts/accumulate.py --preset cpu --models models/lineage-2  # a second lineage, from scratch
     python scripts/accumulate.py --preset cpu --promote models/lineage-2  # ... ships when it scores higher
+    python scripts/accumulate.py --preset cpu --rescore --settings ...  # the record under another protocol
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import logging
 import sys
 
 from guide.config.base import parse_overrides
-from guide.workflows.accumulate import Protocol, RoundResult, accumulate, promote
+from guide.workflows.accumulate import Protocol, RoundResult, accumulate, promote, rescore
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,9 +30,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default="runs", help="parent folder of the run directory")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--settings", default="cluttered-easy,maze-easy")
-    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per setting")
-    p.add_argument("--layouts", type=int, default=10, help="evaluation layouts per setting")
+    default = Protocol()
+    p.add_argument("--settings", default=",".join(default.settings), help="scoring protocol: ...")
+    p.add_argument("--episodes", type=int, default=default.episodes, help="... episodes per setting")
+    p.add_argument("--layouts", type=int, default=default.layouts, help="... layouts per setting")
     p.add_argument("--commit", action="store_true", help="git-commit what ships")
     p.add_argument(
         "--stages",
@@ -51,12 +53,21 @@ def main(argv: list[str] | None = None) -> int:
         help="train nothing: ship DIR's model (another lineage's models folder) in place of "
         "--models' when its record scores higher under the same protocol",
     )
+    p.add_argument(
+        "--rescore",
+        action="store_true",
+        help="train nothing: score --models' shipped model under --settings / --episodes / "
+        "--layouts and make that its record's protocol (the lineage unchanged)",
+    )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.promote:
         res = promote(args.promote, args.preset, args.variant, args.models, commit=args.commit)
         return _report(res)
     protocol = Protocol(tuple(args.settings.split(",")), args.episodes, args.layouts)
+    if args.rescore:
+        res = rescore(args.preset, args.variant, args.models, protocol, args.device, args.commit)
+        return _report(res, "the record now holds this protocol")
     res = accumulate(
         args.preset,
         args.variant,
@@ -75,10 +86,10 @@ def main(argv: list[str] | None = None) -> int:
     return _report(res)
 
 
-def _report(res: RoundResult) -> int:
+def _report(res: RoundResult, verdict: str | None = None) -> int:
     """Print what a round did; the exit status."""
     prev = "none" if res.previous is None else f"{res.previous:.1f} %"
-    verdict = "shipped" if res.shipped else "kept the previous checkpoint"
+    verdict = verdict or ("shipped" if res.shipped else "kept the previous checkpoint")
     print(f"score {res.score:.1f} % (previous {prev}): {verdict}")
     for setting, m in res.metrics.items():
         keys = ("sr", "cr", "at_s", "mte_target_m")

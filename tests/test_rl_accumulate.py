@@ -90,6 +90,22 @@ def test_a_finished_run_can_be_scored_and_committed(tmp_path):
     ).stdout
     assert msg.startswith("models: smoke-full scores")
 
+    # the shipped model moves to another protocol without training; rounds then compare under it
+    record = json.loads((repo / "models" / "smoke-full.json").read_text())
+    wider = dataclasses.replace(PROTOCOL, settings=("cluttered-easy", "maze-easy"))
+    from guide.workflows.accumulate import rescore
+
+    again = rescore("smoke", models_dir=repo / "models", protocol=wider, commit=True)
+    now = json.loads((repo / "models" / "smoke-full.json").read_text())
+    assert now["protocol"] == wider.as_dict() and set(now["metrics"]) == set(wider.settings)
+    assert now["score"] == again.score and now["lineage"] == record["lineage"]
+    assert now["rescored"] == [{**now["rescored"][0], "protocol": record["protocol"],
+                                "score": record["score"]}]  # fmt: skip
+    msg = subprocess.run(
+        ["git", "log", "-1", "--format=%s"], cwd=repo, check=True, capture_output=True, text=True
+    ).stdout
+    assert msg.startswith("models: smoke-full rescored")
+
 
 def test_demo_reports_the_shipped_checkpoint_beside_its_own_run(tmp_path):
     from guide.cli.train import main as train_main

@@ -23,7 +23,8 @@
 
 A lineage that started from scratch in another models folder (``--models models/lineage-2``)
 replaces the shipped one through :func:`promote` once its record scores higher under the same
-protocol; until then the two accumulate side by side. With ``commit``, the new files are
+protocol; until then the two accumulate side by side. :func:`rescore` moves a record to
+another protocol without training. With ``commit``, the new files are
 committed with git. ``scripts/accumulate.py`` is the command line; a GPU session runs
 ``python scripts/accumulate.py --preset paper --device cuda --minutes 50 --commit``.
 """
@@ -60,11 +61,15 @@ CURVE_KEYS = (
 
 @dataclasses.dataclass(frozen=True)
 class Protocol:
-    """How a candidate is scored: the benchmark settings and episode counts (``guide.eval``)."""
+    """How a candidate is scored: the benchmark settings and episode counts (``guide.eval``).
 
-    settings: tuple[str, ...] = ("cluttered-easy", "maze-easy")
-    episodes: int = 100
-    layouts: int = 10
+    The default covers the four settings the benchmark's targets name, 200 episodes over 20
+    layouts each (until 2026-12-22: the two easy settings, 100 episodes over 10 layouts; that
+    ranked two models that the full benchmark finds alike or the other way round)."""
+
+    settings: tuple[str, ...] = ("cluttered-easy", "cluttered-hard", "maze-easy", "maze-hard")
+    episodes: int = 200
+    layouts: int = 20
     seed: int = 0
     timeout_s: float = 60.0
     """Episode time limit [s] (the benchmark's 60 s; shorter only for tests)."""
@@ -427,6 +432,51 @@ def accumulate(
             _commit(models, files, f"models: {name} scores {score:.1f} % SR (was {was}), "
                                    f"iteration {int(cand['iteration'])}")  # fmt: skip
         return RoundResult(True, score, previous, metrics, files, run_dir)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def rescore(
+    preset: str,
+    variant: str = "full",
+    models_dir: str | os.PathLike = "models",
+    protocol: Protocol | None = None,
+    device: str = "cpu",
+    commit: bool = False,
+) -> RoundResult:
+    """Score the shipped ``models_dir/<name>.pt`` under ``protocol`` and make that its
+    record's protocol, score and metrics (so that rounds and :func:`promote` compare under it);
+    the protocol and score it replaces are kept under ``rescored``. Nothing is trained and the
+    lineage stays as it was; the evaluation table and trajectory plots are rewritten."""
+    protocol = protocol or Protocol()
+    name = f"{preset}-{variant}"
+    models = Path(models_dir)
+    shipped_pt, record_path = models / f"{name}.pt", models / f"{name}.json"
+    if not shipped_pt.is_file() or not record_path.is_file():
+        raise FileNotFoundError(f"{models} holds no {name}.pt and {name}.json to rescore")
+    record = json.loads(record_path.read_text())
+    tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=models))
+    try:
+        plots = tmp / "plots"
+        metrics = _evaluate(shipped_pt, protocol, device, plots)
+        score, previous = _score(metrics), record.get("score")
+        rescored = list(record.get("rescored", []))
+        rescored.append({
+            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "protocol": record.get("protocol"),
+            "score": previous,
+        })  # fmt: skip
+        record.update(protocol=protocol.as_dict(), score=score, metrics=metrics,
+                      rescored=rescored)  # fmt: skip
+        part = record_path.with_name(f".{record_path.name}.tmp")
+        part.write_text(json.dumps(record, indent=1, default=float))
+        os.replace(part, record_path)
+        figures = _write_figures(models, name, record.get("curve", []), metrics, protocol, plots)
+        files = [record_path, *figures]
+        if commit:
+            _commit(models, files, f"models: {name} rescored: {score:.1f} % SR under "
+                                   f"{protocol.as_dict()} (was {_score_text(previous)})")  # fmt: skip
+        return RoundResult(True, score, previous, metrics, files, None)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
