@@ -31,9 +31,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs", help="parent folder of the run directory")
     p.add_argument("--seed", type=int, default=0)
     default = Protocol()
-    p.add_argument("--settings", default=",".join(default.settings), help="scoring protocol: ...")
-    p.add_argument("--episodes", type=int, default=default.episodes, help="... episodes per setting")
-    p.add_argument("--layouts", type=int, default=default.layouts, help="... layouts per setting")
+    p.add_argument("--settings", default=",".join(default.settings), help="scoring protocol")
+    p.add_argument("--episodes", type=int, default=default.episodes, help="... per setting")
+    p.add_argument("--layouts", type=int, default=default.layouts, help="... per setting")
     p.add_argument("--commit", action="store_true", help="git-commit what ships")
     p.add_argument(
         "--stages",

@@ -301,30 +301,42 @@ def _samples_per_iteration(cand: Mapping[str, Any]) -> int:
     )
 
 
-def _write_figures(
-    models: Path,
-    name: str,
-    curve: Sequence[Mapping[str, float]],
-    metrics: dict,
-    protocol: Protocol,
-    plots: Path,
-) -> list[Path]:
-    """``<name>-curve.png``, ``<name>-eval.md`` and the trajectory plots; the files written."""
+def _write_figures(models: Path, name: str, record: Mapping[str, Any], plots: Path) -> list[Path]:
+    """``<name>-curve.png``, ``<name>-eval.md`` (the record's metrics under its protocol) and
+    the trajectory plots; the files written."""
     from guide.eval.report import write_results
 
     files = []
-    curve_png = _save_curve(curve, models / f"{name}-curve.png")
+    curve_png = _save_curve(record.get("curve", []), models / f"{name}-curve.png")
     if curve_png:
         files.append(curve_png)
     eval_md = models / f"{name}-eval.md"
     write_results(
-        {f"GUIDE ({name})": metrics}, None, eval_md, extra={"protocol": protocol.as_dict()}
-    )
+        {f"GUIDE ({name})": record["metrics"]}, None, eval_md,
+        extra={"protocol": record["protocol"]},
+    )  # fmt: skip
     files.append(eval_md)
     for png in sorted(plots.glob("*_trajectories.png")):
         dst = models / f"{name}-{png.name}"
         shutil.copyfile(png, dst)
         files.append(dst)
+    return files
+
+
+def _publish(
+    models: Path, name: str, record: dict[str, Any], plots: Path, message: str | None
+) -> list[Path]:
+    """Write ``<name>.json`` (atomically) and the figures of ``record`` (its curve, metrics
+    and protocol); with a commit ``message``, commit them and the shipped checkpoint. Returns
+    the files written."""
+    record_path = models / f"{name}.json"
+    part = record_path.with_name(f".{record_path.name}.tmp")
+    part.write_text(json.dumps(record, indent=1, default=float))
+    os.replace(part, record_path)
+    figures = _write_figures(models, name, record, plots)
+    files = [record_path, *figures]
+    if message:
+        _commit(models, [models / f"{name}.pt", *files], message)
     return files
 
 
@@ -425,13 +437,12 @@ def accumulate(
             "lineage": lineage,
             "curve": curve,
         }
-        record_path.write_text(json.dumps(new_record, indent=1, default=float))
-        figures = _write_figures(models, name, curve, metrics, protocol, plots)
-        files = [shipped_pt, record_path, *figures]
-        if commit:
-            _commit(models, files, f"models: {name} scores {score:.1f} % SR (was {was}), "
-                                   f"iteration {int(cand['iteration'])}")  # fmt: skip
-        return RoundResult(True, score, previous, metrics, files, run_dir)
+        message = (
+            f"models: {name} scores {score:.1f} % SR (was {was}), "
+            f"iteration {int(cand['iteration'])}"
+        )
+        files = _publish(models, name, new_record, plots, message if commit else None)
+        return RoundResult(True, score, previous, metrics, [shipped_pt, *files], run_dir)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -447,7 +458,8 @@ def rescore(
     """Score the shipped ``models_dir/<name>.pt`` under ``protocol`` and make that its
     record's protocol, score and metrics (so that rounds and :func:`promote` compare under it);
     the protocol and score it replaces are kept under ``rescored``. Nothing is trained and the
-    lineage stays as it was; the evaluation table and trajectory plots are rewritten."""
+    lineage stays as it was; the evaluation table and trajectory plots are rewritten. In the
+    result, ``shipped`` means the record was rewritten and ``previous`` is its old score."""
     protocol = protocol or Protocol()
     name = f"{preset}-{variant}"
     models = Path(models_dir)
@@ -468,14 +480,11 @@ def rescore(
         })  # fmt: skip
         record.update(protocol=protocol.as_dict(), score=score, metrics=metrics,
                       rescored=rescored)  # fmt: skip
-        part = record_path.with_name(f".{record_path.name}.tmp")
-        part.write_text(json.dumps(record, indent=1, default=float))
-        os.replace(part, record_path)
-        figures = _write_figures(models, name, record.get("curve", []), metrics, protocol, plots)
-        files = [record_path, *figures]
-        if commit:
-            _commit(models, files, f"models: {name} rescored: {score:.1f} % SR under "
-                                   f"{protocol.as_dict()} (was {_score_text(previous)})")  # fmt: skip
+        message = (
+            f"models: {name} rescored: {score:.1f} % SR under {protocol.as_dict()} "
+            f"(was {_score_text(previous)})"
+        )
+        files = _publish(models, name, record, plots, message if commit else None)
         return RoundResult(True, score, previous, metrics, files, None)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
