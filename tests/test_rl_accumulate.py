@@ -105,6 +105,10 @@ def test_a_finished_run_can_be_scored_and_committed(tmp_path):
         ["git", "log", "-1", "--format=%s"], cwd=repo, check=True, capture_output=True, text=True
     ).stdout
     assert msg.startswith("models: smoke-full rescored")
+    import pytest
+
+    with pytest.raises(FileNotFoundError, match="smoke-full.pt"):
+        rescore("smoke", models_dir=tmp_path / "empty", protocol=wider)
 
 
 def test_demo_reports_the_shipped_checkpoint_beside_its_own_run(tmp_path):
