@@ -41,7 +41,9 @@ def main(argv: list[str] | None = None) -> int:
         "scratch, all but estimator when continuing the shipped model)",
     )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="config override of the training run, e.g. dagger.beta_time_fraction=0.5")  # fmt: skip
+                   help="config override of the training run, e.g. dagger.beta_time_fraction=0.5 "
+                        "(a round continuing the shipped model starts its curricula over their "
+                        "whole range unless these name them)")  # fmt: skip
     p.add_argument(
         "--fresh",
         action="store_true",

@@ -186,6 +186,32 @@ def test_a_staged_round_continues_the_shipped_model_without_the_estimator(tmp_pa
     assert not (second.run_dir / "estimator.pt").exists()  # the shipped estimator continues
     dagger = load_checkpoint(second.run_dir / "dagger.pt")
     assert dagger["config"]["stages"] == ["dagger", "ppo"]
+    # a continuing round's curricula span their whole range (the first round's did not)
+    first_cur = load_checkpoint(first.run_dir / "dagger.pt")["config"]["env"]["curriculum"]
+    cur = dagger["config"]["env"]["curriculum"]
+    assert cur["goal_distance_init"] == [
+        first_cur["goal_distance_init"][0],
+        cur["goal_distance_max"],
+    ]
+    assert cur["max_init_level"] == cur["terrain_levels"] - 1
+    assert first_cur["goal_distance_init"] != cur["goal_distance_init"]
+
+
+def test_a_continuing_round_keeps_the_curriculum_it_is_given(tmp_path):
+    models = tmp_path / "models"
+    kw = dict(models_dir=models, protocol=PROTOCOL, out=tmp_path / "runs", progress=False)
+    accumulate("smoke", minutes=5.0, overrides=FAST, **kw)
+    record_path = models / "smoke-full.json"
+    record = json.loads(record_path.read_text())
+    record_path.write_text(json.dumps({**record, "score": -1.0}))  # any candidate ships
+    given = {**FAST, "runner.iterations": 3, "env.curriculum.max_init_level": 0}
+    second = accumulate("smoke", minutes=5.0, overrides=given, **kw)
+    cur = load_checkpoint(second.run_dir / "last.pt")["config"]["env"]["curriculum"]
+    assert cur["max_init_level"] == 0 and cur["goal_distance_init"][1] == cur["goal_distance_max"]
+    assert second.shipped  # ... and its lineage row records the overrides as the round ran
+    ran = json.loads(record_path.read_text())["lineage"][-1]["overrides"]
+    assert ran["env.curriculum.max_init_level"] == 0
+    assert ran["env.curriculum.goal_distance_init"] == cur["goal_distance_init"]
 
 
 def test_the_default_protocol_matches_the_shipped_record():

@@ -6,6 +6,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from guide.config.env import get_env_config
@@ -96,6 +97,19 @@ def test_field_teacher_commits_earlier_in_contact_when_asked():
     env.last_collided[:] = True
     teacher.turn.fill_(-1.0)
     assert teacher()[0, 2] < 0  # in contact: committed right
+
+
+def test_field_teacher_steps_away_from_a_wall_before_turning_when_asked():
+    # facing along the tile's left wall, 0.25 m from it, the goal behind to the right
+    near = _fixed_env((0.25, 6.0, math.pi / 2), (3.0, 3.0, 0.0))
+    plain, escape = FieldTeacher(near)()[0], FieldTeacher(near, escape=(0.18, 0.4))()[0]
+    assert plain[2] < -0.5 and abs(float(plain[1])) < 0.05  # turns in place
+    assert escape[1] < -0.2  # ... steps right, away from the wall (+x in the tile frame)
+    assert plain[2] < escape[2] < 0.0  # ... and turns the same way, slower
+    clear = _fixed_env((0.6, 6.0, math.pi / 2), (3.0, 3.0, 0.0))  # farther than 0.4 m
+    torch.testing.assert_close(FieldTeacher(clear, escape=(0.18, 0.4))(), FieldTeacher(clear)())
+    with pytest.raises(ValueError, match="inner < outer"):
+        FieldTeacher(clear, escape=(0.4, 0.18))
 
 
 def test_excitation_driver_is_seeded_and_bounded():

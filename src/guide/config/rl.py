@@ -251,6 +251,10 @@ class DaggerConfig:
     behind [rad]; >= pi: no commitment (the rule before 2026-12-17)."""
     teacher_contact_behind: float = 0.0
     """... this far instead while the base is in contact [rad]; 0: ``teacher_behind``."""
+    teacher_escape: float = 0.0
+    """Nearer an obstacle than this [m], the field teacher's label also steps away from it and
+    turns slower (``FieldTeacher.escape``, from the footprint's half-width to this clearance);
+    0: off."""
     teacher_follows_student: bool = False
     """The direction the field teacher commits to (``teacher_behind``) is the one of the
     executed turn, the student's where it acts, instead of the teacher's own last label."""
@@ -303,6 +307,8 @@ class DaggerConfig:
         betas = (self.beta_start, self.beta_end, self.curriculum_beta)
         if not all(0.0 <= b <= 1.0 for b in betas):
             raise ConfigError("dagger.beta_start, beta_end and curriculum_beta must be in [0, 1]")
+        if self.teacher_escape < 0:
+            raise ConfigError(f"dagger.teacher_escape must be >= 0; got {self.teacher_escape}")
         if self.teacher_hold_radius < 0 or self.teacher_behind <= 0 or self.teacher_contact_behind < 0:
             raise ConfigError(
                 "dagger.teacher_hold_radius >= 0, teacher_behind > 0, teacher_contact_behind >= 0"

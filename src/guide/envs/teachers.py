@@ -47,6 +47,12 @@ class FieldTeacher:
             (:meth:`reset`, :meth:`state_dict`).
         contact_behind: ... this far instead while the base is in contact
             (``env.last_collided``); None: ``behind`` everywhere.
+        escape: ``(inner, outer)`` clearances [m]: nearer an obstacle than ``outer``, the label
+            also steps away from it (down the clearance map's gradient, up to ``escape_speed``
+            at ``inner``) and turns slower (a quarter of the rate at ``inner``), since a turn in
+            place there swings the footprint's corners into it; None: no such rule. The
+            teacher's own routes keep ``clearance`` and hardly come there; a student does.
+        escape_speed: the step-away speed at ``inner`` clearance [m/s].
     """
 
     def __init__(
@@ -62,9 +68,15 @@ class FieldTeacher:
         hold_radius: float | None = 0.12,
         behind: float = 2.5,
         contact_behind: float | None = None,
+        escape: tuple[float, float] | None = None,
+        escape_speed: float = 0.3,
     ) -> None:
+        if escape is not None and not 0.0 <= escape[0] < escape[1]:
+            raise ValueError(f"escape needs 0 <= inner < outer, got {escape}")
         self.env = env
         self.contact_behind = contact_behind
+        self.escape = escape
+        self.escape_speed = float(escape_speed)
         self.speed = float(speed)
         self.yaw_gain = float(yaw_gain)
         self.clearance = float(clearance)
@@ -133,7 +145,9 @@ class FieldTeacher:
         found = torch.isfinite(cost.gather(1, best[:, None]))[:, 0]
         carrot = pts.flatten(1, 2)[torch.arange(env.num_envs, device=env.device), best]
         # no clear ray (the base is inside the inflated margin): step down the field instead
-        geo_near = torch.where(torch.isfinite(geo[..., 0]), geo[..., 0], torch.full_like(geo[..., 0], 1e9))
+        geo_near = torch.where(
+            torch.isfinite(geo[..., 0]), geo[..., 0], torch.full_like(geo[..., 0], 1e9)
+        )
         first = pts[:, :, 0][torch.arange(env.num_envs, device=env.device), geo_near.argmin(1)]
         carrot = torch.where(found[:, None], carrot, first)
         # the goal in clear sight within the lookahead: aim at it directly
@@ -176,7 +190,32 @@ class FieldTeacher:
             self.env, carrot, visible, self.speed, self.yaw_gain, self.final_radius,
             hold_radius=self.hold_radius, turn=self.turn, behind=behind,
         )  # fmt: skip
+        if self.escape is not None:
+            action = self._step_away(action)
         return action
+
+    def _step_away(self, action: torch.Tensor) -> torch.Tensor:
+        """``action`` plus the escape rule (see ``escape``), within each env's ``a_max``."""
+        env = self.env
+        inner, outer = self.escape
+        xy = env.world.to_tile(env.tile, env.base_pos_w[:, :2])
+        h = env.goals.resolution
+        probe = torch.tensor(
+            [[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]], device=xy.device
+        )
+        _, c = self._lookup(xy[:, None] + probe, env.tile, env.goal_id)  # (N, 5)
+        grad = torch.stack([c[:, 1] - c[:, 2], c[:, 3] - c[:, 4]], -1) / (2 * h)  # tile frame
+        away = grad / torch.linalg.vector_norm(grad, dim=-1, keepdim=True).clamp(min=1e-6)
+        deficit = ((outer - c[:, 0]) / (outer - inner)).clamp(0.0, 1.0)  # 0 clear .. 1 at inner
+        yaw = env.base_yaw
+        cy, sy = torch.cos(yaw), torch.sin(yaw)
+        away_b = torch.stack(
+            [cy * away[:, 0] + sy * away[:, 1], -sy * away[:, 0] + cy * away[:, 1]], -1
+        )
+        lin = action[:, :2] + (self.escape_speed * deficit)[:, None] * away_b
+        wz = action[:, 2] * (1.0 - 0.75 * deficit)
+        out = torch.cat([lin, wz[:, None]], -1)
+        return torch.maximum(torch.minimum(out, env.a_max), -env.a_max)
 
 
 def pursue(

@@ -69,15 +69,18 @@ def collision_weights(
 def make_teacher(name: str, env: Any, cfg: DaggerConfig | None = None):
     """The teacher ``name`` (``"field"`` or ``"explorer"``) for ``env``: a callable giving
     ``(N, 3)`` raw twists, with ``reset(done)`` where it keeps per-episode state. The field
-    teacher's final-approach and turn rules come from ``cfg`` (``teacher_hold_radius``,
-    ``teacher_behind``, ``teacher_contact_behind``; default: a default ``DaggerConfig``)."""
+    teacher's final-approach, turn and escape rules come from ``cfg`` (``teacher_hold_radius``,
+    ``teacher_behind``, ``teacher_contact_behind``, ``teacher_escape``; default: a default
+    ``DaggerConfig``)."""
     if name == "field":
         from guide.envs.teachers import FieldTeacher
 
         c = cfg or DaggerConfig()
+        inner = env.cfg.locomotion.footprint_half_width
         return FieldTeacher(
             env, hold_radius=c.teacher_hold_radius or None, behind=c.teacher_behind,
             contact_behind=c.teacher_contact_behind or None,
+            escape=(inner, c.teacher_escape) if c.teacher_escape else None,
         )  # fmt: skip
     if name == "explorer":
         from guide.envs.explorer import ExplorerPlanner

@@ -13,7 +13,8 @@
 
 :func:`accumulate` runs one round:
 1. Resume from ``<name>.pt`` when it exists (weights, value normaliser and iteration; fresh
-   Adam and envs), or start from scratch.
+   Adam and envs, their curricula over the whole range: :func:`continuing_overrides`), or
+   start from scratch.
 2. Train for a wall-time budget.
 3. Ship the result to a candidate file and evaluate *that file* (so the record describes the
    float16 weights that ship) under the protocol.
@@ -204,6 +205,22 @@ class _Round:
     run_dir: Path
     samples: int | None
     """Samples of a staged run (None: a PPO run, counted from its iterations)."""
+    overrides: dict[str, Any]
+    """The round's config overrides as it ran (:func:`continuing_overrides` included)."""
+
+
+def continuing_overrides(cfg) -> dict[str, Any]:
+    """Curricula of a round that continues a shipped model: over their whole range.
+
+    The env's curricula are not part of a checkpoint's weights, so without these a round
+    restarts them at the preset's first goal range and rows, which a 14-minute CPU round of a
+    model that has passed them does not get back out of (measured in ``docs/training.md``,
+    "Rounds restarted the curricula"). Overrides given to the round take precedence."""
+    cur = cfg.env.curriculum
+    return {
+        "env.curriculum.goal_distance_init": (cur.goal_distance_init[0], cur.goal_distance_max),
+        "env.curriculum.max_init_level": cur.terrain_levels - 1,
+    }
 
 
 def _train_round(
@@ -219,7 +236,8 @@ def _train_round(
     progress: bool,
     stages: Sequence[str] | None,
 ) -> _Round:
-    """Train one round of ``preset`` for ``minutes``, from ``shipped_pt`` when it exists."""
+    """Train one round of ``preset`` for ``minutes``, from ``shipped_pt`` when it exists (then
+    with :func:`continuing_overrides` under ``overrides``)."""
     from guide.config.base import override
     from guide.config.rl import get_train_config
     from guide.workflows.recipe import run_totals, with_time_budget
@@ -236,11 +254,14 @@ def _train_round(
     }
     if tuple(cfg.stages) == ("ppo",):
         cfg = with_time_budget(cfg, minutes)  # staged rounds split it in _train_stages
-    cfg = override(cfg, {**over, **(overrides or {})})
+    overrides = dict(overrides or {})
+    if shipped_pt.is_file():
+        overrides = {**continuing_overrides(override(cfg, overrides)), **overrides}
+    cfg = override(cfg, {**over, **overrides})
     if tuple(cfg.stages) == ("ppo",):
-        return _Round(*_train_ppo(cfg, shipped_pt, device), samples=None)
+        return _Round(*_train_ppo(cfg, shipped_pt, device), samples=None, overrides=overrides)
     checkpoint, history, run_dir = _train_stages(cfg, shipped_pt, device, minutes, stages)
-    return _Round(checkpoint, history, run_dir, run_totals(run_dir)[0])
+    return _Round(checkpoint, history, run_dir, run_totals(run_dir)[0], overrides)
 
 
 def _previous_score(
@@ -265,7 +286,6 @@ def _lineage_entry(
     device: str,
     score: float,
     seed: int,
-    overrides: Mapping[str, Any] | None,
 ) -> dict[str, Any]:
     """The lineage row of a candidate that ships: what trained it and what it scored."""
     from guide.workflows.recipe import run_totals
@@ -289,7 +309,7 @@ def _lineage_entry(
         "device": device,
         "score": score,
         "seed": int(ccfg.get("seed", seed)),
-        **({"overrides": dict(overrides or {})} if trained else {}),
+        **({"overrides": trained.overrides} if trained else {}),
     }
 
 
@@ -420,7 +440,7 @@ def accumulate(
         base_samples = int(lineage[-1]["samples_total"]) if lineage else 0
         base_iteration = int(lineage[-1]["iteration"]) if lineage else 0
         lineage.append(_lineage_entry(cand, candidate, base_samples, base_iteration, trained,
-                                      minutes, device, score, seed, overrides))  # fmt: skip
+                                      minutes, device, score, seed))  # fmt: skip
         curve = list(record.get("curve", []))
         if trained and trained.history:
             every = max(1, len(trained.history) // 200)
