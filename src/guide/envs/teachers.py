@@ -21,7 +21,7 @@ import math
 
 import torch
 
-from guide.envs.observations import wrap_angle
+from guide.envs.observations import relative_pose, wrap_angle
 from guide.robot.kinematics import invariant_atan2
 
 
@@ -207,11 +207,7 @@ class FieldTeacher:
         grad = torch.stack([c[:, 1] - c[:, 2], c[:, 3] - c[:, 4]], -1) / (2 * h)  # tile frame
         away = grad / torch.linalg.vector_norm(grad, dim=-1, keepdim=True).clamp(min=1e-6)
         deficit = ((outer - c[:, 0]) / (outer - inner)).clamp(0.0, 1.0)  # 0 clear .. 1 at inner
-        yaw = env.base_yaw
-        cy, sy = torch.cos(yaw), torch.sin(yaw)
-        away_b = torch.stack(
-            [cy * away[:, 0] + sy * away[:, 1], -sy * away[:, 0] + cy * away[:, 1]], -1
-        )
+        away_b = relative_pose(xy + away, env.base_yaw, xy, env.base_yaw)[:, :2]
         lin = action[:, :2] + (self.escape_speed * deficit)[:, None] * away_b
         wz = action[:, 2] * (1.0 - 0.75 * deficit)
         out = torch.cat([lin, wz[:, None]], -1)
