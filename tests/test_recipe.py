@@ -239,6 +239,13 @@ def test_dagger_builds_the_field_teacher_with_the_configured_rules():
     assert tr.teacher.contact_behind is None
     early = _dagger(_cfg(dagger=dataclasses.replace(DAG, teacher_contact_behind=1.5)))
     assert early.teacher.contact_behind == 1.5
+    away = _dagger(_cfg(dagger=dataclasses.replace(DAG, teacher_escape=0.45)))
+    assert away.teacher.escape == (0.18, 0.45)  # from the footprint's half-width
+
+
+def test_an_escape_clearance_inside_the_footprint_is_a_config_error():
+    with pytest.raises(ConfigError, match="footprint_half_width"):
+        _cfg(dagger=dataclasses.replace(DAG, teacher_escape=0.1))
 
 
 def test_dagger_teacher_commits_to_the_executed_turn_when_asked():

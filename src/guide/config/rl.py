@@ -361,6 +361,12 @@ class TrainConfig:
             raise ConfigError(
                 f"stages must be a non-empty, ordered subset of {STAGES}; got {stages}"
             )
+        half_width = self.env.locomotion.footprint_half_width
+        if 0 < self.dagger.teacher_escape <= half_width:
+            raise ConfigError(
+                f"dagger.teacher_escape ({self.dagger.teacher_escape} m) must exceed the "
+                f"footprint's half-width, env.locomotion.footprint_half_width ({half_width} m)"
+            )
 
 
 _SMOKE_NET = dataclasses.replace(
