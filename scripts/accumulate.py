@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 
 from guide.config.base import parse_overrides
@@ -103,4 +104,7 @@ def _report(res: RoundResult, verdict: str | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from guide.cli.errors import run_guarded
+
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # a kill cleans up as Ctrl-C does
+    sys.exit(run_guarded("accumulate", main, sys.argv[1:]))

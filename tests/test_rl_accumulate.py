@@ -259,3 +259,32 @@ def test_a_second_lineage_replaces_the_shipped_model_only_when_it_scores_higher(
     with pytest.raises(FileNotFoundError, match="smoke-full.pt"):
         promote(tmp_path / "none", "smoke", models_dir=models)
     assert {p.name: p.read_bytes() for p in models.iterdir()} == before
+
+
+def test_an_interrupted_round_scores_and_ships_nothing(tmp_path, monkeypatch):
+    import os
+    import signal
+
+    import pytest
+
+    from guide.rl.runner import Runner
+    from guide.workflows.accumulate import RoundInterrupted
+
+    install = Runner._install_signals
+
+    def signalled(self):  # SIGTERM arrives as the training loop starts
+        old = install(self)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return old
+
+    original = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    monkeypatch.setattr(Runner, "_install_signals", signalled)
+    models = tmp_path / "models"
+    try:
+        with pytest.raises(RoundInterrupted, match="nothing scored or shipped") as err:
+            accumulate("smoke", models_dir=models, minutes=5.0, protocol=PROTOCOL,
+                       out=tmp_path / "runs", progress=False, overrides=FAST)  # fmt: skip
+    finally:
+        signal.signal(signal.SIGTERM, original)
+    assert load_checkpoint(err.value.run_dir / "last.pt")["iteration"] == 1  # saved, resumable
+    assert not models.exists() or not any(models.iterdir())

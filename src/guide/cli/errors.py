@@ -73,7 +73,7 @@ def classify(err: BaseException) -> tuple[int, str] | None:
     """``(exit code, one-line message)`` of an error of the project's own kinds, else None
     (a bug: let its traceback show)."""
     if isinstance(err, KeyboardInterrupt):
-        return INTERRUPTED, "interrupted"
+        return INTERRUPTED, one_line(str(err)) or "interrupted"
     if isinstance(err, _PATH_ERRORS):
         return USAGE, _os_message(err)
     if isinstance(err, OSError):

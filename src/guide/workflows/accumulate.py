@@ -166,6 +166,8 @@ def _train_ppo(cfg, shipped_pt: Path, device: str) -> tuple[Path, list[dict], Pa
     start_iteration = runner.iteration
     runner.learn()
     runner.close()
+    if runner.stop_requested:
+        raise RoundInterrupted(runner.run_dir)
     history = [h for h in runner.history if h.get("iteration", 0) > start_iteration]
     if runner.last_checkpoint is None:
         raise RuntimeError(f"the training run {runner.run_dir} wrote no checkpoint")
@@ -190,10 +192,22 @@ def _train_stages(
     cfg = with_time_budget(dataclasses.replace(cfg, stages=tuple(stages or cfg.stages)), minutes)
     run_dir = default_run_dir(cfg)
     result = run_recipe(cfg, run_dir, device, init_weights=init)
+    if result.stopped:
+        raise RoundInterrupted(run_dir)
     if result.checkpoint is None:
         raise RuntimeError(f"the training run {run_dir} wrote no checkpoint")
     history = [{**h, "stage": st} for st, rows in result.history.items() for h in rows]
     return Path(result.checkpoint), history, run_dir
+
+
+class RoundInterrupted(KeyboardInterrupt):
+    """A signal stopped a round's training: nothing is scored or shipped. The run directory
+    holds the stage's last atomic checkpoint (``guide train --resume`` continues it, then
+    ``--candidate`` scores it)."""
+
+    def __init__(self, run_dir: Path) -> None:
+        super().__init__(f"interrupted; nothing scored or shipped; the run is in {run_dir}")
+        self.run_dir = run_dir
 
 
 @dataclasses.dataclass
