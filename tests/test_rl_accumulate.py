@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import signal
 
+import pytest
 import torch
 
 from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
-from guide.workflows.accumulate import Protocol, accumulate
+from guide.rl.runner import Runner
+from guide.workflows.accumulate import Protocol, RoundInterrupted, accumulate
 from guide.workflows.factory import load_policy
 
 PROTOCOL = Protocol(settings=("cluttered-easy",), episodes=2, layouts=1, timeout_s=5.0)
@@ -262,14 +266,6 @@ def test_a_second_lineage_replaces_the_shipped_model_only_when_it_scores_higher(
 
 
 def test_an_interrupted_round_scores_and_ships_nothing(tmp_path, monkeypatch):
-    import os
-    import signal
-
-    import pytest
-
-    from guide.rl.runner import Runner
-    from guide.workflows.accumulate import RoundInterrupted
-
     install = Runner._install_signals
 
     def signalled(self):  # SIGTERM arrives as the training loop starts
