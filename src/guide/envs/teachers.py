@@ -91,6 +91,9 @@ class FieldTeacher:
         self._offsets = torch.stack(
             [torch.cos(angles)[:, None] * radii, torch.sin(angles)[:, None] * radii], -1
         )
+        # the base and its four neighbours one grid cell away (the escape rule's gradient)
+        self._probe = torch.tensor([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]],
+                                   device=dev)  # fmt: skip
         self._world = None
         self._clear: torch.Tensor | None = None
 
@@ -200,10 +203,7 @@ class FieldTeacher:
         inner, outer = self.escape
         xy = env.world.to_tile(env.tile, env.base_pos_w[:, :2])
         h = env.goals.resolution
-        probe = torch.tensor(
-            [[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]], device=xy.device
-        )
-        _, c = self._lookup(xy[:, None] + probe, env.tile, env.goal_id)  # (N, 5)
+        _, c = self._lookup(xy[:, None] + h * self._probe, env.tile, env.goal_id)  # (N, 5)
         grad = torch.stack([c[:, 1] - c[:, 2], c[:, 3] - c[:, 4]], -1) / (2 * h)  # tile frame
         away = grad / torch.linalg.vector_norm(grad, dim=-1, keepdim=True).clamp(min=1e-6)
         deficit = ((outer - c[:, 0]) / (outer - inner)).clamp(0.0, 1.0)  # 0 clear .. 1 at inner
