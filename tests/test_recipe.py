@@ -11,7 +11,7 @@ from guide.config.base import ConfigError, to_dict
 from guide.config.rl import DaggerConfig, EstimatorConfig, get_train_config
 from guide.envs import make_env
 from guide.rl.checkpoint import load_checkpoint
-from guide.rl.dagger import DaggerTrainer, actor_parameters, collision_weights
+from guide.rl.dagger import DaggerTrainer, actor_parameters, collision_weights, overshoot_turns
 from guide.rl.estimator import EstimatorTrainer, estimator_parameters
 from guide.workflows.factory import build_model
 from guide.workflows.recipe import run_recipe, stage_env_config, stage_trainers
@@ -229,6 +229,43 @@ def test_dagger_labels_come_from_the_teacher_at_the_students_states():
     for t, (pos, label) in enumerate(tr.teacher.calls):
         torch.testing.assert_close(roll["labels"][t], label)
         torch.testing.assert_close(pos, positions[t])  # labelled where the student stood
+
+
+def test_overshoot_multiplies_only_the_yaw_rates_at_the_limit():
+    a_max = torch.tensor([[1.0, 0.5, 0.8]] * 4)
+    label = torch.tensor([[1.0, 0.5, 0.8], [0.3, -0.5, -0.8], [0.2, 0.1, 0.79], [0.0, 0.0, -0.2]])
+    out = overshoot_turns(label, a_max, 2.0)
+    torch.testing.assert_close(out[:, :2], label[:, :2])
+    torch.testing.assert_close(out[:, 2], torch.tensor([1.6, -1.6, 0.79, -0.2]))
+    assert overshoot_turns(label, a_max, 1.0) is label
+
+
+def test_overshot_labels_are_stored_and_the_teacher_executes_its_own_action():
+    cfg = _cfg(dagger=dataclasses.replace(DAG, beta_start=1.0, beta_end=1.0, turn_overshoot=2.0))
+    tr = _dagger(cfg)
+    tr.teacher = _RecordingTeacher(tr.teacher, tr.env)
+    limits, executed = [], []
+    real_step = tr.env.step
+
+    def step(action):
+        limits.append(tr.env.a_max.clone())
+        executed.append(action.clone())
+        return real_step(action)
+
+    tr.env.step = step
+    tr.collect()
+    labels = tr.buffer[-1]["labels"]
+    at_limit = 0
+    for t, (_, label) in enumerate(tr.teacher.calls):
+        torch.testing.assert_close(executed[t], label)  # beta = 1: the teacher's own action
+        torch.testing.assert_close(labels[t], overshoot_turns(label, limits[t], 2.0))
+        at_limit += int((label[:, 2].abs() >= limits[t][:, 2] * (1 - 1e-4)).sum())
+    assert at_limit > 0  # the smoke episodes start with turns at the limit
+
+
+def test_a_turn_overshoot_below_one_is_a_config_error():
+    with pytest.raises(ConfigError, match="turn_overshoot"):
+        DaggerConfig(turn_overshoot=0.5)
 
 
 def test_dagger_builds_the_field_teacher_with_the_configured_rules():

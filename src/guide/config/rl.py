@@ -7,6 +7,7 @@ named runs (``smoke`` for tests, ``cpu`` for a 2-core laptop, ``paper`` for 2,04
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from guide.config.base import ConfigError, check_device_name, select
 from guide.config.env import ENV_PRESETS, EnvConfig
@@ -258,6 +259,13 @@ class DaggerConfig:
     teacher_follows_student: bool = False
     """The direction the field teacher commits to (``teacher_behind``) is the one of the
     executed turn, the student's where it acts, instead of the teacher's own last label."""
+    turn_overshoot: float = 1.0
+    """Yaw-rate labels at their env's limit (``a_max``, where the teacher turns as fast as it
+    may) are regressed at this many times the limit; what is executed, the teacher's action
+    included, is clipped at the limit as before. Where the student cannot tell which way the
+    teacher will turn, a squared loss averages the two directions into a slow turn; with
+    labels past the limit, mostly agreeing ones average back to about the limit. 1: the labels
+    as the teacher gives them."""
     student_noise: float = 0.1
     """Std of Gaussian noise added to the student's executed action [m/s, rad/s]."""
     buffer_rollouts: int = 32
@@ -307,6 +315,8 @@ class DaggerConfig:
         betas = (self.beta_start, self.beta_end, self.curriculum_beta)
         if not all(0.0 <= b <= 1.0 for b in betas):
             raise ConfigError("dagger.beta_start, beta_end and curriculum_beta must be in [0, 1]")
+        if not math.isfinite(self.turn_overshoot) or self.turn_overshoot < 1.0:
+            raise ConfigError(f"dagger.turn_overshoot must be >= 1; got {self.turn_overshoot}")
         if self.teacher_escape < 0:
             raise ConfigError(f"dagger.teacher_escape must be >= 0; got {self.teacher_escape}")
         if self.teacher_hold_radius < 0 or self.teacher_behind <= 0 or self.teacher_contact_behind < 0:

@@ -8,7 +8,8 @@ and the student's otherwise, and the teacher's action is stored as the label eit
 recurrent sequences as PPO does, from the stored initial recurrent state, with the depth kept
 compact (one frame per step) and in float16, and minimises the weighted squared error of the
 student's mean action to the label (steps that lead into a collision weighted up by
-``collision_weight``, :func:`collision_weights`) plus ``estimation_coef`` times the anchor
+``collision_weight``, :func:`collision_weights`; yaw-rate labels at the limit optionally
+past it, :func:`overshoot_turns`) plus ``estimation_coef`` times the anchor
 loss. The env's curricula move only once ``beta`` is at most ``curriculum_beta`` (the
 teacher's successes are not the student's). The last ``buffer_rollouts`` rollouts form the
 aggregated data set; each iteration takes ``updates_per_iteration`` gradient steps on
@@ -33,7 +34,14 @@ from guide.rl.checkpoint import CheckpointError
 from guide.rl.estimator import anchor_errors, freeze_estimator
 from guide.rl.stage import StageTrainer
 
-__all__ = ["DAGGER_KEYS", "DaggerTrainer", "actor_parameters", "collision_weights", "make_teacher"]
+__all__ = [
+    "DAGGER_KEYS",
+    "DaggerTrainer",
+    "actor_parameters",
+    "collision_weights",
+    "make_teacher",
+    "overshoot_turns",
+]
 
 DAGGER_KEYS = tuple(k for k in ACTOR_KEYS if k != "depth") + TARGET_KEYS
 """Observation keys stored per step: the actor's inputs but depth (stored apart, compact) and
@@ -64,6 +72,16 @@ def collision_weights(
         ahead[t] = torch.where(collided[t], torch.zeros_like(later), later)
         nxt = ahead[t]
     return 1.0 + weight * (ahead < horizon).float()
+
+
+def overshoot_turns(label: torch.Tensor, a_max: torch.Tensor, factor: float) -> torch.Tensor:
+    """``label (N, 3)`` with the yaw rates at their env's limit ``a_max[:, 2]`` multiplied by
+    ``factor`` (``DaggerConfig.turn_overshoot``); every other entry as it is."""
+    if factor == 1.0:
+        return label
+    wz = label[:, 2]
+    at_limit = wz.abs() >= a_max[:, 2] * (1.0 - 1e-4)
+    return torch.cat([label[:, :2], torch.where(at_limit, factor * wz, wz)[:, None]], -1)
 
 
 def make_teacher(name: str, env: Any, cfg: DaggerConfig | None = None):
@@ -206,14 +224,15 @@ class DaggerTrainer(StageTrainer):
             roll["done_prev"][t] = self.last_done
             out = self.model.act(obs, self.state, deterministic=True)
             label = self.teacher()
-            roll["labels"][t] = label
+            target = overshoot_turns(label, env.a_max, c.turn_overshoot)
+            roll["labels"][t] = target
             noise = torch.randn(label.shape, generator=self.mix_gen, device=dev)
             student = out.mean + c.student_noise * noise
             use_teacher = torch.rand(n, generator=self.mix_gen, device=dev) < beta
             action = torch.where(use_teacher[:, None], label, student)
             for k, v in anchor_errors(out.anchors, obs).items():
                 stats[k] = stats.get(k, 0.0) + v / t_len
-            err = ((out.mean - label).square() * self.weights).sum(-1).mean()
+            err = ((out.mean - target).square() * self.weights).sum(-1).mean()
             stats["imitation/rollout_error"] = stats.get("imitation/rollout_error", 0.0) + float(
                 err
             ) / t_len
