@@ -60,8 +60,9 @@ class PoseOverride:
 
     def reset(self, done: torch.Tensor) -> None:
         self.policy.reset(done)
-        if int(done.sum()):
-            self.err[done.cpu()] = self._draw(int(done.sum()))
+        k = int(done.sum())
+        if k:
+            self.err[done.cpu()] = self._draw(k)
 
     def act(self, obs: dict[str, torch.Tensor]):
         n = self.env.num_envs
@@ -77,7 +78,7 @@ class PoseOverride:
             pose[:n, 2] = truth[:, 2]
         else:  # calibrated: the bias the prior integrated over this step, taken out
             bias = self.env.locomotion.gyro_bias[:, 2] + self.err.to(pose.device)
-            pose[:n, 2] -= torch.where(fresh, torch.zeros_like(bias), bias * self.env.step_dt)
+            pose[:n, 2] -= (~fresh) * bias * self.env.step_dt  # a fresh pose is zero
         self.policy.state = {**self.policy.state, "pose": pose}
         return out
 
