@@ -11,7 +11,8 @@ as always:
 - ``heading``: only the heading set to the true one (the position integrates on from there);
 - ``calibrated``: the heading corrected by a per-episode estimate of the gyro's yaw bias, the
   true bias (the surrogate's ``gyro_bias``) plus ``N(0, --calibration-std)``, as a standstill
-  calibration of the IMU before the episode would give it.
+  calibration of the IMU before the episode would give it (for a checkpoint without
+  ``network.odometry_gyro_bias``, which does that calibration in the network).
 
 It prints SR, CR, AT and the target MTE. The gap between ``prior`` and the others is what a
 better pose estimate is worth to this actor, without retraining it.
@@ -51,6 +52,9 @@ class PoseOverride:
             raise SystemExit("the checkpoint has no odometry prior (network.odometry_prior)")
         if mode == "calibrated" and not hasattr(env.locomotion, "gyro_bias"):
             raise SystemExit("--pose calibrated needs a backend with a gyro bias (surrogate)")
+        if mode == "calibrated" and policy.state["pose"].shape[-1] == 4:
+            raise SystemExit("the checkpoint calibrates the gyro bias itself "
+                             "(network.odometry_gyro_bias): --pose prior is its calibrated run")
         self.policy, self.env, self.mode, self.std = policy, env, mode, calibration_std
         self.gen = torch.Generator().manual_seed(seed)
         self.err = self._draw(env.num_envs)
@@ -73,7 +77,7 @@ class PoseOverride:
         pose = self.policy.state["pose"].clone()
         truth = true_pose(obs["spawn_b"])
         if self.mode == "exact":
-            pose[:n] = truth
+            pose[:n, :3] = truth
         elif self.mode == "heading":
             pose[:n, 2] = truth[:, 2]
         else:  # calibrated: the bias the prior integrated over this step, taken out

@@ -334,6 +334,29 @@ def test_runner_buffers_filled_with_first_frame_on_reset(exported):
     assert np.array_equal(runner.observation()["prop_high"][0], np.repeat(second, 20, 0))
 
 
+def test_runner_reset_frame_is_the_mean_of_the_rest_frames(exported):
+    _, path, _ = exported
+    runner = GuidePolicyRunner(path)
+    rng = np.random.default_rng(2)
+    rest = frames_for(rng, 200)
+    rest[:, PROPRIO_SLICES["ang_vel_b"]] = rng.normal(0.0, 0.02, (200, 3)) + [0.0, 0.0, 0.01]
+    bad = rest.copy()
+    bad[3, 5] = np.nan  # a dropped reading: left out of the mean
+    runner.reset([1.0, 2.0, 0.0], rest_frames=bad)
+    runner.step(depth_for(rng, runner.camera))  # the first step runs on the rest frame alone
+    want = np.delete(rest, 3, 0).mean(0)
+    want[PROPRIO_SLICES["t_ep"]] = want[PROPRIO_SLICES["a_prev"]] = 0.0
+    high = runner.observation()["prop_high"][0]
+    np.testing.assert_allclose(high, np.repeat(want[None], 20, 0), rtol=1e-6, atol=1e-6)
+    assert abs(high[0, PROPRIO_SLICES["ang_vel_b"]][2] - 0.01) < 0.006  # 0.02 / sqrt(200) x 4
+    # unusable rest frames: a ValueError, and the runner is left as it was
+    steps = runner.steps
+    for rows in (np.full((5, PROPRIO_DIM), np.nan, np.float32), rest[:, :10]):
+        with pytest.raises(ValueError, match="rest_frames"):
+            runner.reset([0.0, 0.0, 0.0], rest_frames=rows)
+    assert runner.steps == steps
+
+
 def test_runner_preprocessing_equals_the_envs_shared_function(exported):
     from guide.sensors.preprocess import preprocess_depth
 

@@ -98,6 +98,18 @@ def test_classical_baseline_dead_reckons_from_its_own_inputs():
     assert mte < 0.5
 
 
+def test_classical_baseline_calibrates_the_gyro_bias_at_its_reset_frame():
+    from guide.config.sensors import CameraConfig
+    from guide.contracts import PROPRIO_DIM, PROPRIO_SLICES
+
+    ctrl = ClassicalController(CameraConfig(), 1, "cpu")
+    f = torch.zeros(1, 20, PROPRIO_DIM)
+    f[..., PROPRIO_SLICES["ang_vel_b"]] = torch.tensor([0.0, 0.0, 0.01])  # the bias alone
+    for _ in range(20):  # 2 s standing still after the reset frame
+        ctrl._integrate(f)
+    assert float(ctrl.pose[0, 3]) == pytest.approx(0.01) and float(ctrl.pose[0, 2].abs()) < 1e-7
+
+
 def test_run_episodes_needs_fixed_episodes():
     from guide.envs import make_env
 

@@ -36,12 +36,30 @@ def test_straight_walk_and_turn_in_place():
     assert torch.equal(fresh, torch.zeros(1, 3))
 
 
-def test_sequence_replays_the_steps_with_resets():
+def test_the_reset_frames_rate_calibrates_the_gyro_bias():
+    bias = 0.01  # rad/s, in every frame: the reset frame (standing still) reads only it
+    f = torch.zeros(1, 20, PROPRIO_DIM)
+    f[..., PROPRIO_SLICES["ang_vel_b"]] = torch.tensor([0.0, 0.0, bias])
+    raw, cal = torch.zeros(1, 3), torch.full((1, 4), 5.0)  # any state before the reset
+    cal = odometry.integrate_step(cal, f, torch.ones(1), 0.005)
+    torch.testing.assert_close(cal, torch.tensor([[0.0, 0.0, 0.0, bias]]))
+    for _ in range(10):  # 1 s standing still
+        raw = odometry.integrate_step(raw, f, torch.zeros(1), 0.005)
+        cal = odometry.integrate_step(cal, f, torch.zeros(1), 0.005)
+    torch.testing.assert_close(raw[0, 2], torch.tensor(bias))  # the raw heading drifts
+    torch.testing.assert_close(cal, torch.tensor([[0.0, 0.0, 0.0, bias]]))
+    f[..., PROPRIO_SLICES["ang_vel_b"]] = torch.tensor([0.0, 0.0, 1.0 + bias])
+    cal = odometry.integrate_step(cal, f, torch.zeros(1), 0.005)  # a turn at 1 rad/s
+    torch.testing.assert_close(cal[0, 2], torch.tensor(0.1))
+
+
+@pytest.mark.parametrize("width", [3, 4])
+def test_sequence_replays_the_steps_with_resets(width):
     t_len, b = 9, 3
     frames = _frames(t_len, b)
     reset = torch.zeros(t_len, b, dtype=torch.bool)
     reset[0, 0] = reset[4, 1] = reset[6, 1] = True
-    pose0 = torch.randn(b, 3)
+    pose0 = torch.randn(b, width)
     seq = odometry.integrate_sequence(pose0, frames, reset, 0.005)
     pose = pose0
     for t in range(t_len):
@@ -85,11 +103,12 @@ def test_sequence_with_velocities_replays_the_steps():
         torch.testing.assert_close(seq[t], pose, rtol=1e-5, atol=1e-6)
 
 
-def _model(velocity="command", variant="full"):
+def _model(velocity="command", variant="full", gyro_bias=False):
     cfg = dataclasses.replace(NETWORK_PRESETS["small"], odometry_prior=True, prop_dim=16,
                               prop_gru_dim=16, depth_dim=16, spatial_gru_dim=16,
                               actor_hidden=(16,), critic_hidden=(16,), map_dim=16,
-                              critic_vec_dim=16, odometry_velocity=velocity)  # fmt: skip
+                              critic_vec_dim=16, odometry_velocity=velocity,
+                              odometry_gyro_bias=gyro_bias)  # fmt: skip
     torch.manual_seed(0)
     return GuideActorCritic(cfg, variant, OBS_SHAPES).eval()
 
@@ -99,12 +118,16 @@ def test_the_velocity_source_is_checked():
         dataclasses.replace(NETWORK_PRESETS["small"], odometry_velocity="imu")
     with pytest.raises(ValueError, match="velocity head"):
         _model("head", "no-velocity")
+    with pytest.raises(ConfigError, match="odometry_prior"):
+        dataclasses.replace(NETWORK_PRESETS["small"], odometry_gyro_bias=True)
 
 
-@pytest.mark.parametrize("velocity", ["command", "head"])
-def test_model_with_the_prior_acts_and_replays_alike(velocity):
-    m = _model(velocity)
+@pytest.mark.parametrize(("velocity", "gyro_bias"), [("command", False), ("head", False),
+                                                     ("head", True)])  # fmt: skip
+def test_model_with_the_prior_acts_and_replays_alike(velocity, gyro_bias):
+    m = _model(velocity, gyro_bias=gyro_bias)
     assert m.state_keys[-1] == "pose"
+    assert m.initial_state(1, "cpu")["pose"].shape == (1, 4 if gyro_bias else 3)
     t_len, b = 5, 2
     g = torch.Generator().manual_seed(1)
     obs = {"prop_low": torch.randn(t_len, b, 10, 46, generator=g),
@@ -138,13 +161,14 @@ def test_model_with_the_prior_acts_and_replays_alike(velocity):
     torch.testing.assert_close(ev.anchors["goal"][-1], goal, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("velocity", ["command", "head"])
-def test_model_with_the_prior_exports_its_pose_state(tmp_path, velocity):
+@pytest.mark.parametrize(("velocity", "gyro_bias"), [("command", False), ("head", False),
+                                                     ("head", True)])  # fmt: skip
+def test_model_with_the_prior_exports_its_pose_state(tmp_path, velocity, gyro_bias):
     import onnxruntime as ort
 
     from guide.networks.export import export_onnx
 
-    m = _model(velocity)
+    m = _model(velocity, gyro_bias=gyro_bias)
     path = tmp_path / "p.onnx"
     wrapper = export_onnx(m, str(path))
     assert "pose" in wrapper.input_names and "pose_out" in wrapper.output_names
@@ -157,6 +181,7 @@ def test_model_with_the_prior_exports_its_pose_state(tmp_path, velocity):
     with torch.no_grad():
         ref = wrapper(*(torch.from_numpy(x) for x in inputs))
     torch.testing.assert_close(torch.from_numpy(out["pose_out"]), ref[-1], rtol=1e-5, atol=1e-6)
+    assert out["pose_out"].shape == (1, 4 if gyro_bias else 3)
     if velocity == "command":
         assert abs(float(out["pose_out"][0, 0]) - 0.05) < 1e-5  # 0.5 m/s for 0.1 s
     else:  # the velocity head's estimate for 0.1 s

@@ -250,6 +250,28 @@ def test_reset_redraws_randomization_per_episode():
     assert torch.equal(loco.gain[0], gain0[0]) and not torch.equal(loco.gain[1], gain0[1])
 
 
+def test_reset_frame_gyro_is_a_standstill_calibration_of_the_bias():
+    n = 4000
+    keys = torch.arange(n, dtype=torch.int64)
+    rates = {}
+    for rest_s in (1.0, 0.0):
+        loco = SurrogateLocomotion(dataclasses.replace(LocomotionConfig(), gyro_rest_s=rest_s),
+                                   n, "cpu", 0)  # fmt: skip
+        loco.reset(torch.arange(n), torch.zeros(n, 3), episode_keys=keys)
+        rates[rest_s] = loco.observe(torch.zeros(n))[:, S["ang_vel_b"]]
+        err = rates[rest_s] - loco.gyro_bias
+        if rest_s == 0.0:  # no standstill: the exact bias
+            assert torch.equal(err, torch.zeros_like(err))
+            continue
+        want = loco.cfg.gyro_noise * math.sqrt(loco.cfg.dt / rest_s)  # 0.0014 rad/s
+        assert abs(float(err.std()) / want - 1) < 0.05 and abs(float(err.mean())) < 0.1 * want
+        assert float(loco.gyro_bias.abs().max()) > 5 * want  # far better than no calibration
+    # the error is the episode's: the same key, the same reading, in any env slot
+    loco = SurrogateLocomotion(None, 2, "cpu", 0)
+    loco.reset(torch.arange(2), torch.zeros(2, 3), episode_keys=keys[[7, 3]])
+    assert torch.equal(loco.observe(torch.zeros(2))[:, S["ang_vel_b"]], rates[1.0][[7, 3]])
+
+
 def test_height_bob_drawn_per_episode_and_carried_by_the_legs():
     """A jittered bob: amplitude and phase offset per episode (the default: fixed); the legs
     carry it (test_joints_follow_the_actual_base_motion runs with it too)."""

@@ -58,6 +58,11 @@ class NetworkConfig:
     every frame (wrong whenever the base does not follow it: a wall, a slip), or ``"head"``,
     the velocity head's estimate of the step (needs a variant with the velocity head; the goal
     and spawn losses then train it through the integration as well)."""
+    odometry_gyro_bias: bool = False
+    """Calibrate the gyro's bias: the odometry prior subtracts the yaw rate of the episode's
+    reset frame (the robot standing still: ``LocomotionConfig.gyro_rest_s``, the deploy
+    runner's ``rest_frames``) from every later frame's, and keeps it in the recurrent state
+    (``pose`` gains a fourth value). False: the raw yaw rate, bias included."""
     proprio_dt: float = 0.005
     """Period of the proprio frames the odometry prior integrates [s] (200 Hz)."""
     time_saturation_s: float = 0.0
@@ -118,6 +123,9 @@ class NetworkConfig:
                 "NetworkConfig.odometry_velocity must be 'command' or 'head', got "
                 f"{self.odometry_velocity!r}"
             )
+        if self.odometry_gyro_bias and not self.odometry_prior:
+            raise ConfigError("NetworkConfig.odometry_gyro_bias calibrates the odometry prior: "
+                              "it needs odometry_prior=True")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -412,7 +412,8 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "cpu": TrainConfig(
         env=ENV_PRESETS["cpu"],
         network=dataclasses.replace(
-            NETWORK_PRESETS["small"], odometry_prior=True, odometry_velocity="head"
+            NETWORK_PRESETS["small"], odometry_prior=True, odometry_velocity="head",
+            odometry_gyro_bias=True,
         ),
         ppo=PPOConfig(
             num_epochs=3,

@@ -126,6 +126,11 @@ class LocomotionConfig:
     """White noise std of the IMU angular velocity [rad/s]."""
     gyro_bias: float = 0.01
     """Per-env constant IMU angular-velocity bias ``U(-b, b)`` per axis [rad/s]."""
+    gyro_rest_s: float = 1.0
+    """The standstill before an episode that its reset frame's IMU rate averages [s]: the reset
+    frame's ``ang_vel_b`` is the bias plus ``gyro_noise / sqrt(gyro_rest_s / dt)`` of white
+    error per axis (a 1 s calibration at 200 Hz: 0.0014 rad/s). What the odometry prior's bias
+    calibration (``NetworkConfig.odometry_gyro_bias``) subtracts; 0: the exact bias."""
     gravity_noise: float = 0.01
     """White noise std of the projected gravity [1] (unit vector)."""
     joint_pos_noise: float = 0.005
@@ -187,6 +192,7 @@ class LocomotionConfig:
             "twist_noise_yaw",
             "gyro_noise",
             "gyro_bias",
+            "gyro_rest_s",
             "gravity_noise",
             "joint_pos_noise",
             "joint_vel_noise",

@@ -113,8 +113,8 @@ def run_closed_loop(
         config=config,
         command_filter={"alpha": alpha, "da_max": _np(env.da_max[0]), "a_max": _np(env.a_max[0])},
     )
-    runner.reset(_np(obs["goal0"][0]))
-    runner.push_proprio(_np(obs["prop_high"][0, -1]))
+    # the env's reset frame is the robot standing still (what rest_frames' mean stands for)
+    runner.reset(_np(obs["goal0"][0]), rest_frames=_np(obs["prop_high"][0, -1:]))
     acts: list[np.ndarray] = []
     obs_diff = dict.fromkeys(HISTORY_KEYS, 0.0)
     cmd_diff = 0.0

@@ -6,8 +6,10 @@ needs between calls, for one robot (batch 1).
 
 Call pattern (one episode)::
 
-    runner.reset(goal0)                 # goal0 = [x, y, yaw] of the target in the spawn body frame
-    runner.push_proprio(frame)          # >= 1 frame (46,) before the first step
+    runner.reset(goal0, rest_frames)    # goal0 = [x, y, yaw] of the target in the spawn body
+                                        # frame; rest_frames (K, 46): ~1 s measured standing
+                                        # still, their mean is the first frame (reset doc)
+    # without rest_frames: runner.push_proprio(frame), >= 1 frame (46,) before the first step
     while True:
         out = runner.step(depth_m)      # 10 Hz, depth_m (H, W) z-depth in metres (or uint16
                                         # Z16 units with PolicyRunnerConfig.depth_scale)
@@ -428,18 +430,28 @@ class GuidePolicyRunner:
         """Steps taken since the last reset (good and faulty)."""
         return self._step
 
-    def reset(self, goal0: Sequence[float] | np.ndarray) -> None:
+    def reset(
+        self, goal0: Sequence[float] | np.ndarray, rest_frames: np.ndarray | None = None
+    ) -> None:
         """Start an episode.
 
         Args:
             goal0: ``(3,)`` target ``[x, y, yaw]`` in the spawn body frame (m, m, rad), given
                 once; the robot's current pose is the spawn. Finite, ``|xy| <=
                 config.max_goal_distance``, ``|yaw| <= 2 pi``.
+            rest_frames: ``(K, 46)`` frames measured standing still just before the episode
+                (e.g. 1 s, K = 200); their mean, with ``t_ep = 0`` and ``a_prev = 0``, is pushed
+                as the episode's first frame (the simulator's reset frame is such a mean). A
+                graph with the gyro-bias calibration (``network.odometry_gyro_bias`` in the
+                metadata) reads the bias from that frame's yaw rate: without rest frames the
+                first pushed frame's single noisy reading is taken for it (a warning).
+                Non-finite or implausible rows are left out; none left is a ValueError.
 
         Clears the histories, the depth buffer, the command filter (``prev_cmd = 0``), the halt
         latch and the recurrent state (not :attr:`fault_counts`). Raises ValueError on a bad
-        ``goal0`` (the runner is left as it was).
+        ``goal0`` or ``rest_frames`` (the runner is left as it was).
         """
+        rest = None if rest_frames is None else self._rest_frame(rest_frames)
         g = np.asarray(goal0, dtype=np.float64)
         if g.shape != (3,):
             raise ValueError(f"goal0 must have shape (3,) = [x, y, yaw], got {g.shape}")
@@ -466,6 +478,29 @@ class GuidePolicyRunner:
         self._prev_cmd = np.zeros(3, np.float32)
         self._state = {k: v.copy() for k, v in self._init_state.items()}
         self._last = (self._nan, self._nan, self._nan)
+        if rest is not None:
+            self.push_proprio(rest)
+        elif self.metadata.get("network", {}).get("odometry_gyro_bias", False):
+            log.warning("this graph calibrates the gyro bias from the first frame: give "
+                        "reset(goal0, rest_frames=...) measured standing still")  # fmt: skip
+
+    def _rest_frame(self, rest_frames: np.ndarray) -> np.ndarray:
+        """``(46,)`` the mean of the good rows of standstill frames ``(K, 46)``, ``t_ep`` and
+        ``a_prev`` zero (the reset frame of :meth:`reset`)."""
+        f = np.asarray(rest_frames, dtype=np.float32)
+        if f.ndim != 2 or f.shape[1] != self.proprio_dim or f.shape[0] < 1:
+            raise ValueError(f"rest_frames must be (K >= 1, {self.proprio_dim}), got {f.shape}")
+        finite = np.all(np.isfinite(f), axis=1)
+        with np.errstate(invalid="ignore"):
+            inside = np.all((f >= self._frame_lo) & (f <= self._frame_hi), axis=1)
+        good = f[finite & inside]
+        if good.shape[0] == 0:
+            raise ValueError("rest_frames: no finite, plausible frame among them")
+        frame = good.mean(axis=0)
+        for name in ("t_ep", "a_prev"):
+            a, b = self.metadata["observation"]["proprio_slices"][name]
+            frame[a:b] = 0.0
+        return frame
 
     def push_proprio(self, frames: np.ndarray | Sequence[float]) -> None:
         """Append 200 Hz proprio frames.

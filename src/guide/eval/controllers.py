@@ -30,6 +30,7 @@ import torch
 
 from guide import streams
 from guide.contracts import PROPRIO_SLICES
+from guide.networks import odometry
 from guide.robot.kinematics import invariant_atan2
 
 POLICY_ROW_MULTIPLE = 64
@@ -179,8 +180,10 @@ class ClassicalController:
     """Dead reckoning + depth-reactive Bug-style wall following, from the policy's inputs only.
 
     Dead reckoning integrates, at 200 Hz, the executed command ``a_prev`` (vx, vy) and the
-    gyro's yaw rate of every proprio frame, so the goal estimate drifts as the real robot's
-    tracking differs from its commands. Obstacles come from the depth rows above the horizon
+    gyro's yaw rate of every proprio frame (the odometry prior's integration,
+    ``guide.networks.odometry``, with the gyro's bias taken as the reset frame's rate, the
+    standstill calibration the GUIDE prior has), so the goal estimate drifts as the real
+    robot's tracking differs from its commands. Obstacles come from the depth rows above the horizon
     (no floor there): the nearest depth per image column. The robot turns toward the estimated
     goal and walks when that direction is open; when blocked it follows the obstacle on one side
     (the side away from the goal bearing) until it is closer to the goal than where it hit.
@@ -209,7 +212,7 @@ class ClassicalController:
         dev = torch.device(device)
         self.device = dev
         n = num_envs
-        self.pose = torch.zeros((n, 3), device=dev)  # estimate [x, y, yaw] in the spawn frame
+        self.pose = torch.zeros((n, 4), device=dev)  # [x, y, yaw] in the spawn frame, gyro bias
         self.fresh = torch.ones(n, dtype=torch.bool, device=dev)
         self.follow = torch.zeros(n, dtype=torch.bool, device=dev)
         self.side = torch.ones(n, device=dev)  # +1: turn left around the obstacle
@@ -235,14 +238,7 @@ class ClassicalController:
         self.hit_dist[d] = 0.0
 
     def _integrate(self, prop_high: torch.Tensor) -> None:
-        a = prop_high[..., PROPRIO_SLICES["a_prev"]]  # (N, 20, 3) executed command
-        wz = prop_high[..., PROPRIO_SLICES["ang_vel_b"]][..., 2]  # (N, 20) gyro yaw rate
-        yaw = self.pose[:, 2:3] + torch.cumsum(wz, dim=1) * self.dt
-        c, s = torch.cos(yaw), torch.sin(yaw)
-        dx = (c * a[..., 0] - s * a[..., 1]).sum(1) * self.dt
-        dy = (s * a[..., 0] + c * a[..., 1]).sum(1) * self.dt
-        step = torch.stack([dx, dy, yaw[:, -1] - self.pose[:, 2]], -1)
-        self.pose = torch.where(self.fresh[:, None], self.pose, self.pose + step)
+        self.pose = odometry.integrate_step(self.pose, prop_high, self.fresh.float(), self.dt)
         self.fresh[:] = False
 
     def _free_distance(self, depth: torch.Tensor) -> torch.Tensor:
@@ -254,7 +250,7 @@ class ClassicalController:
     def act(self, obs: dict[str, torch.Tensor]):
         self._integrate(obs["prop_high"])
         goal0 = obs["goal0"]
-        x, y, yaw = self.pose.unbind(-1)
+        x, y, yaw = self.pose[:, :3].unbind(-1)
         c, s = torch.cos(yaw), torch.sin(yaw)
         gx, gy = goal0[:, 0] - x, goal0[:, 1] - y
         g_b = torch.stack([c * gx + s * gy, -s * gx + c * gy, _wrap(goal0[:, 2] - yaw)], -1)

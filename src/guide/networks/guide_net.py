@@ -400,7 +400,7 @@ class GuideActorCritic(nn.Module):
             "fresh": torch.ones(batch, device=device),
         }
         if cfg.odometry_prior:
-            state["pose"] = torch.zeros(batch, 3, device=device)
+            state["pose"] = torch.zeros(batch, 4 if cfg.odometry_gyro_bias else 3, device=device)
         return state
 
     @staticmethod

@@ -12,6 +12,9 @@ learned part only has to explain tracking error and drift. Nothing here is learn
 everything is differentiable tensor algebra (it exports to ONNX).
 
 Pose ``[x, y, psi]``: the base in the spawn body frame (m, m, rad), zero at an episode start.
+With the gyro's bias calibrated (``NetworkConfig.odometry_gyro_bias``) the pose carries a
+fourth value, ``b``: the yaw rate of the episode's reset frame (the robot standing still, so
+the gyro reads its bias), held over the episode and subtracted from every frame's rate.
 """
 
 from __future__ import annotations
@@ -28,10 +31,16 @@ def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.atan2(torch.sin(a), torch.cos(a))
 
 
-def _increments(frames: torch.Tensor, yaw0: torch.Tensor, dt: float, velocity=None):
+def _yaw_rate(frames: torch.Tensor) -> torch.Tensor:
+    """``(..., K)`` gyro yaw rate of ``frames (..., K, 46)``."""
+    return frames[..., _GYRO][..., 2]
+
+
+def _increments(frames: torch.Tensor, yaw0: torch.Tensor, dt: float, velocity=None, bias=None):
     """Yaw and planar position increments of ``frames (..., K, 46)`` from heading ``yaw0``;
-    the body velocity is each frame's command, or ``velocity (..., >= 2)`` over all K."""
-    wz = frames[..., _GYRO][..., 2]
+    the body velocity is each frame's command, or ``velocity (..., >= 2)`` over all K; ``bias
+    (...)`` is subtracted from the yaw rate."""
+    wz = _yaw_rate(frames) if bias is None else _yaw_rate(frames) - bias[..., None]
     yaw = yaw0[..., None] + torch.cumsum(wz, -1) * dt  # heading after each frame
     v = frames[..., _CMD] if velocity is None else velocity[..., None, :2]
     c, s = torch.cos(yaw), torch.sin(yaw)
@@ -47,12 +56,18 @@ def integrate_step(
     dt: float,
     velocity: torch.Tensor | None = None,
 ):
-    """Pose ``(B, 3)`` after one policy step's frames ``(B, K, 46)``; zero where ``fresh``
-    (an episode start: its frames are the first frame repeated, not motion). ``velocity
+    """Pose ``(B, 3)`` (or ``(B, 4)`` with the bias) after one policy step's frames ``(B, K,
+    46)``; zero where ``fresh`` (an episode start: its frames are the first frame repeated, not
+    motion), the bias there the yaw rate of its oldest frame (the reset frame). ``velocity
     (B, >= 2)``: the body velocity over the step instead of the frames' commands."""
-    dyaw, dxy = _increments(frames, pose[:, 2], dt, velocity)
+    is_fresh = fresh[:, None] > 0.5
+    bias = None
+    if pose.shape[-1] == 4:
+        bias = torch.where(is_fresh[:, 0], _yaw_rate(frames)[:, 0], pose[:, 3])
+    dyaw, dxy = _increments(frames, pose[:, 2], dt, velocity, bias)
     new = torch.cat([pose[:, :2] + dxy, (pose[:, 2] + dyaw)[:, None]], -1)
-    return torch.where(fresh[:, None] > 0.5, torch.zeros_like(new), new)
+    new = torch.where(is_fresh, torch.zeros_like(new), new)
+    return new if bias is None else torch.cat([new, bias[:, None]], -1)
 
 
 def _segment_cumsum(x: torch.Tensor, reset: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
@@ -75,23 +90,30 @@ def integrate_sequence(
     dt: float,
     velocity: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Poses ``(T, B, 3)`` after each step of ``frames (T, B, K, 46)``, from ``pose0 (B, 3)``,
-    restarting at zero where ``reset (T, B)`` (the replay of :func:`integrate_step`, with
-    ``velocity (T, B, >= 2)`` where it had one). The headings are a segmented cumulative sum,
-    then the rotated position increments are."""
-    wz = frames[..., _GYRO][..., 2]  # (T, B, K)
+    """Poses ``(T, B, 3)`` (``(T, B, 4)`` from a ``pose0 (B, 4)`` with the bias) after each step
+    of ``frames (T, B, K, 46)``, from ``pose0``, restarting at zero where ``reset (T, B)`` (the
+    replay of :func:`integrate_step`, with ``velocity (T, B, >= 2)`` where it had one). The
+    bias is held from each reset, the headings are a segmented cumulative sum, then the
+    rotated position increments are."""
+    wz = _yaw_rate(frames)  # (T, B, K)
+    bias = None
+    if pose0.shape[-1] == 4:
+        at_reset = torch.where(reset, wz[..., 0], torch.zeros_like(wz[..., 0]))
+        bias = _segment_cumsum(at_reset[..., None], reset, pose0[:, 3:])[..., 0]  # (T, B)
+        wz = wz - bias[..., None]
     dyaw = torch.where(reset, torch.zeros_like(wz[..., 0]), wz.sum(-1) * dt)
-    yaw_end = _segment_cumsum(dyaw[..., None], reset, pose0[:, 2:])[..., 0]
-    _, dxy = _increments(frames, yaw_end - dyaw, dt, velocity)
+    yaw_end = _segment_cumsum(dyaw[..., None], reset, pose0[:, 2:3])[..., 0]
+    _, dxy = _increments(frames, yaw_end - dyaw, dt, velocity, bias)
     dxy = torch.where(reset[..., None], torch.zeros_like(dxy), dxy)
     xy = _segment_cumsum(dxy, reset, pose0[:, :2])
-    return torch.cat([xy, yaw_end[..., None]], -1)
+    parts = [xy, yaw_end[..., None]] + ([] if bias is None else [bias[..., None]])
+    return torch.cat(parts, -1)
 
 
 def anchors_from_pose(pose: torch.Tensor, goal0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(goal_b, spawn_b)`` ``(..., 3)`` in the current body frame, from the pose in the
-    spawn frame and the goal given at the start ``goal0`` (spawn frame)."""
-    x, y, psi = pose.unbind(-1)
+    spawn frame (``[..., :3]``) and the goal given at the start ``goal0`` (spawn frame)."""
+    x, y, psi = pose[..., :3].unbind(-1)
     c, s = torch.cos(psi), torch.sin(psi)
     gx, gy = goal0[..., 0] - x, goal0[..., 1] - y
     goal = torch.stack([c * gx + s * gy, -s * gx + c * gy, _wrap(goal0[..., 2] - psi)], -1)

@@ -25,7 +25,8 @@ over envs and sub-steps:
    leg inertia and joint friction. Joint targets at each 50 Hz tick extrapolate the joint motion
    by one control period plus the PD error ``tau / kp`` the load needs.
 6. **Sensors**: IMU angular velocity (with a per-env bias and white noise), projected gravity
-   (noise), encoder positions and velocities (noise).
+   (noise), encoder positions and velocities (noise). The reset frame is the robot standing
+   still, its gyro reading the bias with the error of a ``gyro_rest_s`` average.
 
 Randomness is a pure function of ``(seed, global env id, episode index, sub-step counter)``:
 per-episode parameters come from an integer hash, per-sub-step noise is read from a seeded
@@ -75,7 +76,8 @@ _U_TAU, _U_LIN, _U_YAW, _U_GAIN, _U_BIAS, _U_GYRO, _U_PHASE, _U_OFF, _U_STRIDE =
     14,
 )
 _U_BOB_AMP, _U_BOB_PHASE = 15, 16  # each column hashes on its own: adding these changed no other
-_NUM_UNIFORMS = 17
+_U_REST = slice(17, 20)  # the reset frame's gyro calibration error
+_NUM_UNIFORMS = 20
 # collision candidates, in order of preference: which of the block's (dx, dy, dyaw) each keeps.
 # "slide 1" keeps the larger of |dx|, |dy| (resolved per env), "slide 2" the other one.
 _CAND_TRANS = ("full", "slide1", "slide2", "full", "slide1", "slide2", "none", "none")
@@ -289,11 +291,21 @@ class SurrogateLocomotion:
         self.contacts[ids] = contacts
         self.step_count[ids] = 0
         frame = torch.zeros(m, PROPRIO_DIM, device=self.device)
-        frame[:, PROPRIO_SLICES["ang_vel_b"]] = self.gyro_bias[ids]
+        rest_rate = self.gyro_bias[ids] + self._rest_error(u[:, _U_REST])  # a 1 s calibration
+        frame[:, PROPRIO_SLICES["ang_vel_b"]] = rest_rate
         frame[:, PROPRIO_SLICES["gravity_b"]] = self._gravity_down
         frame[:, PROPRIO_SLICES["q"]] = q
         frame[:, PROPRIO_SLICES["q_target_prev"]] = self.q_target[ids]
         self.last_frame[ids] = frame
+
+    def _rest_error(self, u: torch.Tensor) -> torch.Tensor:
+        """``(M, 3)`` error of the reset frame's gyro rate, the mean of ``gyro_rest_s`` of white
+        gyro noise at standstill, from uniforms ``u (M, 3)`` (normals by the inverse CDF)."""
+        c = self.cfg
+        if c.gyro_rest_s <= 0 or c.gyro_noise <= 0:
+            return torch.zeros_like(u)
+        z = math.sqrt(2.0) * torch.erfinv((2 * u - 1).clamp(-1 + 1e-6, 1 - 1e-6))
+        return c.gyro_noise * math.sqrt(c.dt / max(c.gyro_rest_s, c.dt)) * z
 
     def observe(self, t_ep: torch.Tensor) -> torch.Tensor:
         """``(N, 46)`` proprio frame of the current state with episode time ``t_ep (N,)`` [s]."""
