@@ -14,7 +14,8 @@ h_prop          (B, Hp)            proprio GRU state
 h_spatial       (B, Hs)            spatial GRU state
 depth_feat      (B, 8, Dd)         features of the last 8 depth frames
 fresh           (B,)               1.0 on the first step of an episode, else 0.0
-pose            (B, 3)             ``odometry_prior`` only: dead-reckoned pose in the spawn frame
+pose            (B, 3) or (B, 4)   ``odometry_prior`` only: dead-reckoned pose in the spawn frame
+                                   (and, ``odometry_gyro_bias``, the gyro's bias estimate)
 goal_b, spawn_b (B, 3) each        ``gt-train`` only: ground-truth target / spawn (body frame)
 ==============  =================  ==========================================================
 
