@@ -183,8 +183,8 @@ class ClassicalController:
     gyro's yaw rate of every proprio frame (the odometry prior's integration,
     ``guide.networks.odometry``, with the gyro's bias taken as the reset frame's rate, the
     standstill calibration the GUIDE prior has), so the goal estimate drifts as the real
-    robot's tracking differs from its commands. Obstacles come from the depth rows above the horizon
-    (no floor there): the nearest depth per image column. The robot turns toward the estimated
+    robot's tracking differs from its commands. Obstacles come from the depth rows above the
+    horizon (no floor there): the nearest depth per image column. The robot turns toward the estimated
     goal and walks when that direction is open; when blocked it follows the obstacle on one side
     (the side away from the goal bearing) until it is closer to the goal than where it hit.
 

@@ -291,7 +291,7 @@ class SurrogateLocomotion:
         self.contacts[ids] = contacts
         self.step_count[ids] = 0
         frame = torch.zeros(m, PROPRIO_DIM, device=self.device)
-        rest_rate = self.gyro_bias[ids] + self._rest_error(u[:, _U_REST])  # a 1 s calibration
+        rest_rate = self.gyro_bias[ids] + self._rest_error(u[:, _U_REST])  # calibrated at rest
         frame[:, PROPRIO_SLICES["ang_vel_b"]] = rest_rate
         frame[:, PROPRIO_SLICES["gravity_b"]] = self._gravity_down
         frame[:, PROPRIO_SLICES["q"]] = q
