@@ -41,15 +41,15 @@ def test_the_reset_frames_rate_calibrates_the_gyro_bias():
     f = torch.zeros(1, 20, PROPRIO_DIM)
     f[..., PROPRIO_SLICES["ang_vel_b"]] = torch.tensor([0.0, 0.0, bias])
     raw, cal = torch.zeros(1, 3), torch.full((1, 4), 5.0)  # any state before the reset
-    cal = odometry.integrate_step(cal, f, torch.ones(1), 0.005)
+    cal = odometry.integrate_step(cal, f, torch.ones(1), 0.005, gyro_bias=True)
     torch.testing.assert_close(cal, torch.tensor([[0.0, 0.0, 0.0, bias]]))
     for _ in range(10):  # 1 s standing still
         raw = odometry.integrate_step(raw, f, torch.zeros(1), 0.005)
-        cal = odometry.integrate_step(cal, f, torch.zeros(1), 0.005)
+        cal = odometry.integrate_step(cal, f, torch.zeros(1), 0.005, gyro_bias=True)
     torch.testing.assert_close(raw[0, 2], torch.tensor(bias))  # the raw heading drifts
     torch.testing.assert_close(cal, torch.tensor([[0.0, 0.0, 0.0, bias]]))
     f[..., PROPRIO_SLICES["ang_vel_b"]] = torch.tensor([0.0, 0.0, 1.0 + bias])
-    cal = odometry.integrate_step(cal, f, torch.zeros(1), 0.005)  # a turn at 1 rad/s
+    cal = odometry.integrate_step(cal, f, torch.zeros(1), 0.005, gyro_bias=True)  # 1 rad/s turn
     torch.testing.assert_close(cal[0, 2], torch.tensor(0.1))
 
 
@@ -60,10 +60,11 @@ def test_sequence_replays_the_steps_with_resets(width):
     reset = torch.zeros(t_len, b, dtype=torch.bool)
     reset[0, 0] = reset[4, 1] = reset[6, 1] = True
     pose0 = torch.randn(b, width)
-    seq = odometry.integrate_sequence(pose0, frames, reset, 0.005)
+    cal = width == 4
+    seq = odometry.integrate_sequence(pose0, frames, reset, 0.005, gyro_bias=cal)
     pose = pose0
     for t in range(t_len):
-        pose = odometry.integrate_step(pose, frames[t], reset[t].float(), 0.005)
+        pose = odometry.integrate_step(pose, frames[t], reset[t].float(), 0.005, gyro_bias=cal)
         torch.testing.assert_close(seq[t], pose, rtol=1e-5, atol=1e-6)
 
 
@@ -153,7 +154,8 @@ def test_model_with_the_prior_acts_and_replays_alike(velocity, gyro_bias):
     torch.testing.assert_close(ev.state["pose"], poses[-1], rtol=1e-4, atol=1e-5)
     # the pose integrates what the config names: the frames' commands or the velocity head
     v = vels[1] if velocity == "head" else None
-    step = odometry.integrate_step(poses[0], obs["prop_high"][1], torch.zeros(b), 0.005, v)
+    step = odometry.integrate_step(poses[0], obs["prop_high"][1], torch.zeros(b), 0.005, v,
+                                   gyro_bias)  # fmt: skip
     torch.testing.assert_close(poses[1], step)
     # an untrained model's goal anchor is the dead-reckoned goal itself (zero corrections)
     pose = ev.state["pose"]

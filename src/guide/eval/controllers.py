@@ -184,9 +184,10 @@ class ClassicalController:
     ``guide.networks.odometry``, with the gyro's bias taken as the reset frame's rate, the
     standstill calibration the GUIDE prior has), so the goal estimate drifts as the real
     robot's tracking differs from its commands. Obstacles come from the depth rows above the
-    horizon (no floor there): the nearest depth per image column. The robot turns toward the estimated
-    goal and walks when that direction is open; when blocked it follows the obstacle on one side
-    (the side away from the goal bearing) until it is closer to the goal than where it hit.
+    horizon (no floor there): the nearest depth per image column. The robot turns toward the
+    estimated goal and walks when that direction is open; when blocked it follows the obstacle
+    on one side (the side away from the goal bearing) until it is closer to the goal than where
+    it hit.
 
     Args:
         camera: the env's :class:`guide.config.sensors.CameraConfig`.
@@ -238,7 +239,9 @@ class ClassicalController:
         self.hit_dist[d] = 0.0
 
     def _integrate(self, prop_high: torch.Tensor) -> None:
-        self.pose = odometry.integrate_step(self.pose, prop_high, self.fresh.float(), self.dt)
+        self.pose = odometry.integrate_step(
+            self.pose, prop_high, self.fresh.float(), self.dt, gyro_bias=True
+        )
         self.fresh[:] = False
 
     def _free_distance(self, depth: torch.Tensor) -> torch.Tensor:

@@ -500,7 +500,7 @@ class GuideActorCritic(nn.Module):
         if self.cfg.odometry_prior:
             pose = odometry.integrate_step(
                 state["pose"], prop_high, state["fresh"], self.cfg.proprio_dt,
-                self._odometry_velocity(anchors),
+                self._odometry_velocity(anchors), self.cfg.odometry_gyro_bias,
             )  # fmt: skip
             anchors = self._with_prior(anchors, pose, goal0)
         f_new = self.depth_cnn(depth_new).unsqueeze(1)  # (B, 1, Dd)
@@ -687,7 +687,7 @@ class GuideActorCritic(nn.Module):
         if self.cfg.odometry_prior:
             pose = odometry.integrate_sequence(
                 state["pose"], obs_seq["prop_high"], reset, self.cfg.proprio_dt,
-                self._odometry_velocity(anchors),
+                self._odometry_velocity(anchors), self.cfg.odometry_gyro_bias,
             )  # fmt: skip
             anchors = self._with_prior(anchors, pose, obs_seq["goal0"])
         return z_p, h_p, anchors, pose

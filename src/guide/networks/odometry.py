@@ -55,14 +55,15 @@ def integrate_step(
     fresh: torch.Tensor,
     dt: float,
     velocity: torch.Tensor | None = None,
+    gyro_bias: bool = False,
 ):
-    """Pose ``(B, 3)`` (or ``(B, 4)`` with the bias) after one policy step's frames ``(B, K,
+    """Pose ``(B, 3)`` (``(B, 4)`` with ``gyro_bias``) after one policy step's frames ``(B, K,
     46)``; zero where ``fresh`` (an episode start: its frames are the first frame repeated, not
     motion), the bias there the yaw rate of its oldest frame (the reset frame). ``velocity
     (B, >= 2)``: the body velocity over the step instead of the frames' commands."""
     is_fresh = fresh[:, None] > 0.5
     bias = None
-    if pose.shape[-1] == 4:
+    if gyro_bias:
         bias = torch.where(is_fresh[:, 0], _yaw_rate(frames)[:, 0], pose[:, 3])
     dyaw, dxy = _increments(frames, pose[:, 2], dt, velocity, bias)
     new = torch.cat([pose[:, :2] + dxy, (pose[:, 2] + dyaw)[:, None]], -1)
@@ -89,15 +90,16 @@ def integrate_sequence(
     reset: torch.Tensor,
     dt: float,
     velocity: torch.Tensor | None = None,
+    gyro_bias: bool = False,
 ) -> torch.Tensor:
-    """Poses ``(T, B, 3)`` (``(T, B, 4)`` from a ``pose0 (B, 4)`` with the bias) after each step
-    of ``frames (T, B, K, 46)``, from ``pose0``, restarting at zero where ``reset (T, B)`` (the
+    """Poses ``(T, B, 3)`` (``(T, B, 4)`` from a ``pose0 (B, 4)`` with ``gyro_bias``) after each
+    step of ``frames (T, B, K, 46)``, from ``pose0``, restarting at zero where ``reset (T, B)`` (the
     replay of :func:`integrate_step`, with ``velocity (T, B, >= 2)`` where it had one). The
     bias is held from each reset, the headings are a segmented cumulative sum, then the
     rotated position increments are."""
     wz = _yaw_rate(frames)  # (T, B, K)
     bias = None
-    if pose0.shape[-1] == 4:
+    if gyro_bias:
         at_reset = torch.where(reset, wz[..., 0], torch.zeros_like(wz[..., 0]))
         bias = _segment_cumsum(at_reset[..., None], reset, pose0[:, 3:])[..., 0]  # (T, B)
         wz = wz - bias[..., None]
