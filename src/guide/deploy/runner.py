@@ -490,10 +490,8 @@ class GuidePolicyRunner:
         f = np.asarray(rest_frames, dtype=np.float32)
         if f.ndim != 2 or f.shape[1] != self.proprio_dim or f.shape[0] < 1:
             raise ValueError(f"rest_frames must be (K >= 1, {self.proprio_dim}), got {f.shape}")
-        finite = np.all(np.isfinite(f), axis=1)
-        with np.errstate(invalid="ignore"):
-            inside = np.all((f >= self._frame_lo) & (f <= self._frame_hi), axis=1)
-        good = f[finite & inside]
+        finite, plausible = self._check_rows(f)
+        good = f[finite & plausible]
         if good.shape[0] == 0:
             raise ValueError("rest_frames: no finite, plausible frame among them")
         frame = good.mean(axis=0)
@@ -538,15 +536,21 @@ class GuidePolicyRunner:
         self._fresh += int(f.shape[0])
         self._pushed += int(f.shape[0])
 
-    def _drop_bad_frames(self, f: np.ndarray) -> np.ndarray:
-        """The frames of ``f`` (K, 46) that are finite and physically possible; counts (and
-        logs) the others for the next step's fault."""
+    def _check_rows(self, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(finite, plausible)`` (K,) bool of the frames ``f`` (K, 46): every value finite;
+        every value within the physical limits and the gravity a unit vector."""
         finite = np.all(np.isfinite(f), axis=1)
         with np.errstate(invalid="ignore", over="ignore"):
             inside = (f >= self._frame_lo) & (f <= self._frame_hi)
             g_norm = np.linalg.norm(f[:, self._slices["gravity_b"]], axis=1)
         plausible = np.all(inside, axis=1)
         plausible &= np.abs(g_norm - 1.0) <= self.config.gravity_norm_tolerance
+        return finite, plausible
+
+    def _drop_bad_frames(self, f: np.ndarray) -> np.ndarray:
+        """The frames of ``f`` (K, 46) that are finite and physically possible; counts (and
+        logs) the others for the next step's fault."""
+        finite, plausible = self._check_rows(f)
         good = finite & plausible
         if np.all(good):
             return f

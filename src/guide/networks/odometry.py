@@ -36,11 +36,12 @@ def _yaw_rate(frames: torch.Tensor) -> torch.Tensor:
     return frames[..., _GYRO][..., 2]
 
 
-def _increments(frames: torch.Tensor, yaw0: torch.Tensor, dt: float, velocity=None, bias=None):
-    """Yaw and planar position increments of ``frames (..., K, 46)`` from heading ``yaw0``;
-    the body velocity is each frame's command, or ``velocity (..., >= 2)`` over all K; ``bias
-    (...)`` is subtracted from the yaw rate."""
-    wz = _yaw_rate(frames) if bias is None else _yaw_rate(frames) - bias[..., None]
+def _increments(
+    frames: torch.Tensor, wz: torch.Tensor, yaw0: torch.Tensor, dt: float, velocity=None
+):
+    """Yaw and planar position increments of ``frames (..., K, 46)`` with yaw rates ``wz (...,
+    K)`` (the gyro's, its bias taken out where calibrated) from heading ``yaw0``; the body
+    velocity is each frame's command, or ``velocity (..., >= 2)`` over all K."""
     yaw = yaw0[..., None] + torch.cumsum(wz, -1) * dt  # heading after each frame
     v = frames[..., _CMD] if velocity is None else velocity[..., None, :2]
     c, s = torch.cos(yaw), torch.sin(yaw)
@@ -62,10 +63,11 @@ def integrate_step(
     motion), the bias there the yaw rate of its oldest frame (the reset frame). ``velocity
     (B, >= 2)``: the body velocity over the step instead of the frames' commands."""
     is_fresh = fresh[:, None] > 0.5
-    bias = None
+    wz, bias = _yaw_rate(frames), None
     if gyro_bias:
-        bias = torch.where(is_fresh[:, 0], _yaw_rate(frames)[:, 0], pose[:, 3])
-    dyaw, dxy = _increments(frames, pose[:, 2], dt, velocity, bias)
+        bias = torch.where(is_fresh[:, 0], wz[:, 0], pose[:, 3])
+        wz = wz - bias[:, None]
+    dyaw, dxy = _increments(frames, wz, pose[:, 2], dt, velocity)
     new = torch.cat([pose[:, :2] + dxy, (pose[:, 2] + dyaw)[:, None]], -1)
     new = torch.where(is_fresh, torch.zeros_like(new), new)
     return new if bias is None else torch.cat([new, bias[:, None]], -1)
@@ -105,7 +107,7 @@ def integrate_sequence(
         wz = wz - bias[..., None]
     dyaw = torch.where(reset, torch.zeros_like(wz[..., 0]), wz.sum(-1) * dt)
     yaw_end = _segment_cumsum(dyaw[..., None], reset, pose0[:, 2:3])[..., 0]
-    _, dxy = _increments(frames, yaw_end - dyaw, dt, velocity, bias)
+    _, dxy = _increments(frames, wz, yaw_end - dyaw, dt, velocity)
     dxy = torch.where(reset[..., None], torch.zeros_like(dxy), dxy)
     xy = _segment_cumsum(dxy, reset, pose0[:, :2])
     parts = [xy, yaw_end[..., None]] + ([] if bias is None else [bias[..., None]])
