@@ -35,6 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--settings", default=",".join(default.settings), help="scoring protocol")
     p.add_argument("--episodes", type=int, default=default.episodes, help="... per setting")
     p.add_argument("--layouts", type=int, default=default.layouts, help="... per setting")
+    p.add_argument("--cr-limit", type=_cr_limit, default=default.cr_limit,
+                   help="collision rate [%%] above which each point costs a setting's SR a "
+                        "point of the score ('none': the mean SR alone)")  # fmt: skip
     p.add_argument("--commit", action="store_true", help="git-commit what ships")
     p.add_argument(
         "--stages",
@@ -67,7 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.promote:
         res = promote(args.promote, args.preset, args.variant, args.models, commit=args.commit)
         return _report(res)
-    protocol = Protocol(tuple(args.settings.split(",")), args.episodes, args.layouts)
+    protocol = Protocol(
+        tuple(args.settings.split(",")), args.episodes, args.layouts, cr_limit=args.cr_limit
+    )
     if args.rescore:
         res = rescore(args.preset, args.variant, args.models, protocol, args.device, args.commit)
         return _report(res, "the record now holds this protocol")
@@ -89,11 +94,15 @@ def main(argv: list[str] | None = None) -> int:
     return _report(res)
 
 
+def _cr_limit(text: str) -> float | None:
+    return None if text.lower() == "none" else float(text)
+
+
 def _report(res: RoundResult, verdict: str | None = None) -> int:
     """Print what a round did; the exit status."""
-    prev = "none" if res.previous is None else f"{res.previous:.1f} %"
+    prev = "none" if res.previous is None else f"{res.previous:.2f}"
     verdict = verdict or ("shipped" if res.shipped else "kept the previous checkpoint")
-    print(f"score {res.score:.1f} % (previous {prev}): {verdict}")
+    print(f"score {res.score:.2f} (previous {prev}): {verdict}")
     for setting, m in res.metrics.items():
         keys = ("sr", "cr", "at_s", "mte_target_m")
         figures = (f"{k} {m[k]:.3g}" for k in keys if m.get(k) is not None)

@@ -227,6 +227,40 @@ def test_the_default_protocol_matches_the_shipped_record():
     assert Protocol(timeout_s=5.0).as_dict()["timeout_s"] == 5.0
 
 
+def test_the_score_is_the_mean_sr_less_the_collision_rate_above_the_limit():
+    metrics = {"a": {"sr": 90.0, "cr": 25.0}, "b": {"sr": 80.0, "cr": 10.0}}
+    assert Protocol(cr_limit=15.0).score(metrics) == pytest.approx((80.0 + 80.0) / 2)
+    assert Protocol(cr_limit=None).score(metrics) == pytest.approx(85.0)
+    assert "cr_limit" not in Protocol(cr_limit=None).as_dict()  # as records before the field
+
+
+def test_a_new_scoring_rule_rescores_the_record_without_evaluating(tmp_path, monkeypatch):
+    """The same episodes under another ``cr_limit``: the record's metrics score the shipped
+    model (a round compares with it, ``rescore`` moves the record), nothing is evaluated."""
+    import guide.workflows.accumulate as acc
+
+    def no_evaluation(*args, **kwargs):
+        raise AssertionError("evaluated again")
+
+    monkeypatch.setattr(acc, "_evaluate", no_evaluation)
+    models = tmp_path / "models"
+    models.mkdir()
+    (models / "smoke-full.pt").write_bytes(b"weights")
+    old = dataclasses.replace(PROTOCOL, cr_limit=None)
+    metrics = {"cluttered-easy": {"sr": 90.0, "cr": 30.0}}
+    record = {"protocol": old.as_dict(), "score": 90.0, "metrics": metrics, "lineage": []}
+    (models / "smoke-full.json").write_text(json.dumps(record))
+    assert acc._previous_score(models / "smoke-full.pt", record, PROTOCOL, "cpu") == 75.0
+    res = acc.rescore("smoke", models_dir=models, protocol=PROTOCOL)
+    now = json.loads((models / "smoke-full.json").read_text())
+    assert (res.score, res.previous) == (75.0, 90.0)
+    assert now["protocol"] == PROTOCOL.as_dict() and now["score"] == 75.0
+    assert now["metrics"] == metrics and now["rescored"][0]["protocol"] == old.as_dict()
+    other_episodes = dataclasses.replace(PROTOCOL, episodes=3)
+    with pytest.raises(AssertionError, match="evaluated again"):
+        acc._previous_score(models / "smoke-full.pt", record, other_episodes, "cpu")
+
+
 def test_a_second_lineage_replaces_the_shipped_model_only_when_it_scores_higher(tmp_path):
     import pytest
 

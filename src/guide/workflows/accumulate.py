@@ -5,7 +5,8 @@
 - ``<name>.pt``: the shipped checkpoint (:func:`guide.rl.checkpoint.ship_checkpoint`, float16
   weights; ``guide eval --checkpoint`` and ``guide export`` read it);
 - ``<name>.json``: its record. This holds the evaluation protocol and the metrics per setting,
-  and the score, which is the mean SR over the protocol's settings. It also holds the lineage
+  and the score (:meth:`Protocol.score`: the mean SR over the protocol's settings, less the
+  collision rate above the benchmark's 15 %). It also holds the lineage
   (every run that improved it: iterations, samples, minutes, git hash, score, seed and, for a
   round trained here, its config overrides) and the accumulated training curve;
 - ``<name>-curve.png``, ``<name>-eval.md`` and ``<name>-<setting>_trajectories.png``: its
@@ -74,12 +75,33 @@ class Protocol:
     seed: int = 0
     timeout_s: float = 60.0
     """Episode time limit [s] (the benchmark's 60 s; shorter only for tests)."""
+    cr_limit: float | None = 15.0
+    """Collision rate [%] above which every point of a setting's CR costs its SR a point (the
+    benchmark's CR target); None: the score is the mean SR alone (records before 2026-12-24)."""
 
     def as_dict(self) -> dict[str, Any]:
         d = {**dataclasses.asdict(self), "settings": list(self.settings)}
         if self.timeout_s == Protocol.timeout_s:  # records written before the field match
             del d["timeout_s"]
+        if self.cr_limit is None:
+            del d["cr_limit"]
         return d
+
+    def score(self, metrics: Mapping[str, Mapping[str, Any]]) -> float:
+        """The mean over ``metrics``' settings of SR [%] less the CR above ``cr_limit``."""
+        def one(m: Mapping[str, Any]) -> float:
+            excess = 0.0 if self.cr_limit is None else max(0.0, m["cr"] - self.cr_limit)
+            return m["sr"] - excess
+
+        return float(sum(one(m) for m in metrics.values()) / max(len(metrics), 1))
+
+    def same_episodes(self, record_protocol: Mapping[str, Any] | None) -> bool:
+        """Whether a record scored under ``record_protocol`` ran these very episodes (its
+        metrics then score under this protocol without evaluating again)."""
+        if record_protocol is None:
+            return False
+        mine = {k: v for k, v in self.as_dict().items() if k != "cr_limit"}
+        return mine == {k: v for k, v in record_protocol.items() if k != "cr_limit"}
 
 
 @dataclasses.dataclass
@@ -89,7 +111,7 @@ class RoundResult:
     shipped: bool
     """True when the candidate replaced (or became) ``<name>.pt``."""
     score: float
-    """Mean SR [%] of the candidate over the protocol's settings."""
+    """The candidate's :meth:`Protocol.score`."""
     previous: float | None
     """The shipped checkpoint's score before this round (None: there was none)."""
     metrics: dict[str, dict[str, Any]]
@@ -118,12 +140,8 @@ def _evaluate(path: Path, protocol: Protocol, device: str, plots: Path | None = 
         return run_benchmark(factory, env_cfg, protocol.settings, cfg, device, plots, samples=6)
 
 
-def _score(metrics: Mapping[str, Mapping[str, Any]]) -> float:
-    return float(sum(m["sr"] for m in metrics.values()) / max(len(metrics), 1))
-
-
 def _score_text(score: float | None) -> str:
-    return "none" if score is None else f"{score:.1f} %"
+    return "none" if score is None else f"{score:.2f}"
 
 
 def _curve_points(
@@ -282,12 +300,23 @@ def _previous_score(
     shipped_pt: Path, record: Mapping[str, Any], protocol: Protocol, device: str
 ) -> float | None:
     """The shipped checkpoint's score under ``protocol``: from its record when that holds the
-    same protocol, else evaluated; None when nothing is shipped."""
+    same protocol (or the metrics of the same episodes), else evaluated; None when nothing is
+    shipped."""
     if not shipped_pt.is_file():
         return None
     if record.get("protocol") == protocol.as_dict() and "score" in record:
         return float(record["score"])
-    return _score(_evaluate(shipped_pt, protocol, device))
+    return protocol.score(_shipped_metrics(shipped_pt, record, protocol, device))
+
+
+def _shipped_metrics(
+    shipped_pt: Path, record: Mapping[str, Any], protocol: Protocol, device: str, plots=None
+) -> dict:
+    """The shipped checkpoint's metrics under ``protocol``'s episodes: its record's when they
+    are of the same episodes, else evaluated (``plots``: where the evaluation draws)."""
+    if protocol.same_episodes(record.get("protocol")) and record.get("metrics"):
+        return dict(record["metrics"])
+    return _evaluate(shipped_pt, protocol, device, plots)
 
 
 def _lineage_entry(
@@ -441,10 +470,10 @@ def accumulate(
         cand_pt = ship_checkpoint(cand, tmp / f"{name}.pt")
         plots = tmp / "plots"
         metrics = _evaluate(cand_pt, protocol, device, plots)
-        score = _score(metrics)
+        score = protocol.score(metrics)
         previous = _previous_score(shipped_pt, record, protocol, device)
         was = _score_text(previous)
-        log.info("candidate %s: score %.1f %% (previous %s)", candidate, score, was)
+        log.info("candidate %s: score %.2f (previous %s)", candidate, score, was)
         run_dir = trained.run_dir if trained else None
         if previous is not None and score <= previous:
             return RoundResult(False, score, previous, metrics, [], run_dir)
@@ -472,7 +501,7 @@ def accumulate(
             "curve": curve,
         }
         message = (
-            f"models: {name} scores {score:.1f} % SR (was {was}), "
+            f"models: {name} scores {score:.2f} (was {was}), "
             f"iteration {int(cand['iteration'])}"
         )
         files = _publish(models, name, new_record, plots, message if commit else None)
@@ -492,8 +521,10 @@ def rescore(
     """Score the shipped ``models_dir/<name>.pt`` under ``protocol`` and make that its
     record's protocol, score and metrics (so that rounds and :func:`promote` compare under it);
     the protocol and score it replaces are kept under ``rescored``. Nothing is trained and the
-    lineage stays as it was; the evaluation table and trajectory plots are rewritten. In the
-    result, ``shipped`` means the record was rewritten and ``previous`` is its old score."""
+    lineage stays as it was; the evaluation table and trajectory plots are rewritten. A
+    protocol that differs only in how it scores (``cr_limit``) reuses the record's metrics and
+    plots instead of evaluating. In the result, ``shipped`` means the record was rewritten and
+    ``previous`` is its old score."""
     protocol = protocol or Protocol()
     name = f"{preset}-{variant}"
     models = Path(models_dir)
@@ -504,8 +535,8 @@ def rescore(
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=models))
     try:
         plots = tmp / "plots"
-        metrics = _evaluate(shipped_pt, protocol, device, plots)
-        score, previous = _score(metrics), record.get("score")
+        metrics = _shipped_metrics(shipped_pt, record, protocol, device, plots)
+        score, previous = protocol.score(metrics), record.get("score")
         rescored = list(record.get("rescored", []))
         rescored.append({
             "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -515,7 +546,7 @@ def rescore(
         record.update(protocol=protocol.as_dict(), score=score, metrics=metrics,
                       rescored=rescored)  # fmt: skip
         message = (
-            f"models: {name} rescored: {score:.1f} % SR under {protocol.as_dict()} "
+            f"models: {name} rescored: {score:.2f} under {protocol.as_dict()} "
             f"(was {_score_text(previous)})"
         )
         files = _publish(models, name, record, plots, message if commit else None)
@@ -551,7 +582,7 @@ def promote(
             "(accumulate --candidate)"
         )
     score, previous = float(record["score"]), (float(old["score"]) if old else None)
-    log.info("%s scores %.1f %% (shipped: %s)", src / name, score, _score_text(previous))
+    log.info("%s scores %.2f (shipped: %s)", src / name, score, _score_text(previous))
     if previous is not None and score <= previous:
         return RoundResult(False, score, previous, record.get("metrics", {}), [], None)
     if old:
@@ -576,5 +607,5 @@ def promote(
     files.append(target)
     if commit:
         was = _score_text(previous)
-        _commit(models, files, f"models: {name} from {src} scores {score:.1f} % SR (was {was})")
+        _commit(models, files, f"models: {name} from {src} scores {score:.2f} (was {was})")
     return RoundResult(True, score, previous, record.get("metrics", {}), files, None)
