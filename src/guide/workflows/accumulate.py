@@ -310,7 +310,11 @@ def _previous_score(
 
 
 def _shipped_metrics(
-    shipped_pt: Path, record: Mapping[str, Any], protocol: Protocol, device: str, plots=None
+    shipped_pt: Path,
+    record: Mapping[str, Any],
+    protocol: Protocol,
+    device: str,
+    plots: Path | None = None,
 ) -> dict:
     """The shipped checkpoint's metrics under ``protocol``'s episodes: its record's when they
     are of the same episodes, else evaluated (``plots``: where the evaluation draws)."""
