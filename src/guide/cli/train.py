@@ -9,7 +9,8 @@ Every field of :class:`guide.config.rl.TrainConfig` can be overridden with its d
 name (tyro), e.g. ``--ppo.learning-rate 3e-4`` or ``--env.curriculum.terrain-levels 4``.
 ``--resume`` continues a run from its checkpoint (its config unless ``--preset`` is given;
 the iteration count, device and output options may change, the rest must match). Scale-out:
-``torchrun --nproc-per-node 2 -m guide.cli.train --preset cpu`` (gloo on CPU, NCCL on CUDA).
+``torchrun --nproc-per-node 2 -m guide.cli.train --preset cpu-ppo`` (gloo on CPU, NCCL on CUDA;
+a staged preset runs its stages in one process).
 
 Run directories (:mod:`guide.workflows.rundir`): a run never writes into a folder that holds
 another run. ``--resume <run>/last.pt`` (a run's latest checkpoint) continues that run in its

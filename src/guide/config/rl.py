@@ -1,7 +1,8 @@
 """Trainer configs: PPO hyper-parameters (paper Table 3), the runner, and the whole training run.
 
-``TrainConfig`` = env + network + ppo + runner + variant + seed; ``TRAIN_PRESETS`` holds the
-named runs (``smoke`` for tests, ``cpu`` for a 2-core laptop, ``paper`` for 2,048 envs on a GPU).
+``TrainConfig`` = env + network + the stages (estimator, dagger, ppo) + runner + variant + seed;
+``TRAIN_PRESETS`` holds the named runs (``smoke`` for tests, ``cpu`` for the staged recipe on a
+2-core laptop, ``cpu-ppo`` for plain PPO there, ``paper`` for 2,048 envs on a GPU).
 """
 
 from __future__ import annotations

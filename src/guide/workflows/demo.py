@@ -92,7 +92,7 @@ class DemoConfig:
     """torch threads; 0 = torch's default (all cores)."""
     beta_time_fraction: float = 0.5
     """DAgger's teacher share decays over this fraction of the stage's (short) budget: the
-    preset's 150 iterations are half of its 75 minutes, but few iterations of a short demo."""
+    preset's 150 iterations (about 12 of its 75 minutes) are more than a short demo runs."""
     stages: tuple[str, ...] = ()
     """The preset's stages the demo runs (those of them it has; () or none of them: all).
     Leaving out the ``cpu`` preset's ``ppo`` stage (``--stages estimator dagger``) gives its
