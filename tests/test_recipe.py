@@ -147,6 +147,27 @@ def test_resume_inside_a_stage_is_exact(tmp_path, make):
     assert all(torch.equal(a, b) for a, b in zip(*averages, strict=True))
 
 
+def test_a_stage_budget_counts_its_checkpoint_writes(monkeypatch):
+    """Wall time spent writing checkpoints counts against ``max_time_s`` like the iterations'."""
+    import guide.rl.stage as stage
+
+    clock = [0.0]
+    monkeypatch.setattr(stage, "time", type("Clock", (), {"perf_counter": lambda: clock[0]}))
+    trainer = _estimator(_cfg())
+    trainer.iterations, trainer.max_time_s, trainer.save_interval = 10, 15.0, 1
+
+    def tick(seconds, out=None):
+        clock[0] += seconds
+        return out
+
+    monkeypatch.setattr(trainer, "iterate", lambda: tick(1.0, {}))
+    monkeypatch.setattr(trainer, "save", lambda: tick(10.0))
+    monkeypatch.setattr(trainer, "finish", lambda: None)
+    trainer.learn()
+    assert trainer.iteration == 3  # 1 s, then 10 + 1, then 10 + 1: 23 s >= 15
+    assert trainer.elapsed_s == pytest.approx(23.0)
+
+
 def test_dagger_hands_on_the_moving_average_of_its_weights(tmp_path):
     tr = _dagger_averaged(_cfg(), run_dir=tmp_path)
     weights = [[p.detach().clone() for p in tr.params]]

@@ -129,7 +129,8 @@ class RunnerConfig:
     log_interval: int = 1
     """Write TensorBoard scalars every this many iterations."""
     max_time_s: float = 0.0
-    """Stop (with a checkpoint) after this much wall time [s]; 0 = no limit."""
+    """Stop (with a checkpoint) after this much wall time [s]: the iterations with their
+    logging and checkpoint writes, counted over resumes; 0 = no limit."""
     progress: bool = True
     """Show a tqdm progress bar with ETA (rank 0)."""
     tensorboard: bool = True
@@ -160,7 +161,8 @@ class EstimatorConfig:
     iterations: int = 200
     """Chunks to collect and train on (stop early with ``max_time_s``)."""
     max_time_s: float = 0.0
-    """Wall-time budget of the stage [s]; 0 = no limit."""
+    """Wall-time budget of the stage [s]: its iterations with their logging and checkpoint
+    writes, counted over resumes; 0 = no limit."""
     num_envs: int = 128
     """Parallel envs of the stage (cheap: no depth rendering)."""
     num_steps: int = 600
@@ -224,7 +226,8 @@ class DaggerConfig:
     iterations: int = 300
     """Rollouts to collect and train on (stop early with ``max_time_s``)."""
     max_time_s: float = 0.0
-    """Wall-time budget of the stage [s]; 0 = no limit."""
+    """Wall-time budget of the stage [s]: its iterations with their logging and checkpoint
+    writes, counted over resumes; 0 = no limit."""
     num_steps: int = 36
     """Policy steps per rollout (sequence length of the replay)."""
     teacher: str = "field"

@@ -497,8 +497,8 @@ class Runner:
         if until_s is not None:
             budget = until_s if budget <= 0 else min(budget, until_s)
         try:
+            mark = time.perf_counter()
             while self.iteration < target and not (budget > 0 and self.elapsed_s >= budget):
-                t_iter = time.perf_counter()
                 try:
                     stats = self.iterate()
                 except NonFiniteLossError as err:
@@ -510,7 +510,11 @@ class Runner:
                     raise TrainingStopped(
                         f"training stopped at iteration {self.iteration + 1}: {err}; {where}"
                     ) from err
-                self.elapsed_s += time.perf_counter() - t_iter
+                # the iteration and the one before's logging and checkpoint writes (all but
+                # the run's last write count against the budget)
+                now = time.perf_counter()
+                self.elapsed_s += now - mark
+                mark = now
                 self._log(stats)
                 if bar is not None:
                     if self.rcfg.max_time_s > 0:

@@ -265,10 +265,14 @@ class StageTrainer:
             return out_of_budget() or (until_s is not None and self.elapsed_s >= until_s)
 
         try:
+            mark = time.perf_counter()
             while self.iteration < self.iterations and not self._stop and not out_of_time():
-                t0 = time.perf_counter()
                 stats = self.iterate()
-                self.elapsed_s += time.perf_counter() - t0
+                # the iteration and the one before's logging and checkpoint write (all but
+                # the stage's last write count against the budget)
+                now = time.perf_counter()
+                self.elapsed_s += now - mark
+                mark = now
                 self.iteration += 1
                 stats["iteration"] = float(self.iteration)
                 self.log(stats)
