@@ -303,6 +303,45 @@ def test_non_finite_network_loss_is_named():
     assert torch.equal(before, _flat(run.model))  # the bad step was never applied
 
 
+def test_a_run_budget_counts_its_checkpoint_writes_and_resumes(tmp_path, monkeypatch):
+    """``runner.max_time_s`` counts the iterations and their checkpoint writes, over resumes."""
+    import guide.rl.runner as runner_mod
+
+    clock = [0.0]
+    monkeypatch.setattr(runner_mod, "time", type("Clock", (), {"perf_counter": lambda: clock[0]}))
+
+    def timed(save_s):
+        run = _runner(tmp_path / "r")
+        run.rcfg = RunnerConfig(num_envs=8, max_time_s=15.0, save_interval=1, progress=False,
+                                tensorboard=False)  # fmt: skip
+        iterate, save = run.iterate, run.save
+
+        def slow_iterate():
+            clock[0] += 1.0
+            return iterate()
+
+        def slow_save():
+            clock[0] += save_s
+            return save()
+
+        run.iterate, run.save = slow_iterate, slow_save
+        return run
+
+    first = timed(save_s=10.0)
+    first.learn(10)
+    assert first.iteration == 3  # 1 s, then 10 + 1, then 10 + 1: 23 s >= 15
+    assert first.elapsed_s == pytest.approx(23.0)
+    ckpt = load_checkpoint(tmp_path / "r" / "last.pt")
+    assert ckpt["elapsed_s"] == pytest.approx(23.0)
+    resumed = timed(save_s=0.0)
+    resumed.load(ckpt)
+    assert resumed.learn(10) == [] and resumed.iteration == 3  # the budget is spent
+    resumed.rcfg = RunnerConfig(num_envs=8, max_time_s=25.5, save_interval=1, progress=False,
+                                tensorboard=False)  # fmt: skip
+    resumed.learn(10)
+    assert resumed.iteration == 6 and resumed.elapsed_s == pytest.approx(26.0)
+
+
 class _SigtermEnv(DummyEnv):
     """Sends this process SIGTERM at its 4th step (inside the first rollout)."""
 
