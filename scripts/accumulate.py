@@ -7,6 +7,8 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
     python scripts/accumulate.py --preset cpu --candidate runs/<run>/dagger.pt --fresh  # ... trained from scratch
     python scripts/accumulate.py --preset cpu --models models/lineage-2  # a second lineage, from scratch
     python scripts/accumulate.py --preset cpu --promote models/lineage-2  # ... ships when it scores higher
+    python scripts/accumulate.py --preset cpu --promote models/lineage-2 --evaluate \
+        --episodes 1000 --layouts 50 --protocol-seed 2  # ... higher on other episodes
     python scripts/accumulate.py --preset cpu --rescore --settings ...  # the record under another protocol
 """
 
@@ -35,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--settings", default=",".join(default.settings), help="scoring protocol")
     p.add_argument("--episodes", type=int, default=default.episodes, help="... per setting")
     p.add_argument("--layouts", type=int, default=default.layouts, help="... per setting")
+    p.add_argument("--protocol-seed", type=int, default=default.seed,
+                   help="... and the seed of its episodes")  # fmt: skip
     p.add_argument("--cr-limit", type=_cr_limit, default=default.cr_limit,
                    help="collision rate [%%] above which each point costs a setting's SR a "
                         "point of the score ('none': the mean SR alone)")  # fmt: skip
@@ -60,6 +64,13 @@ def main(argv: list[str] | None = None) -> int:
         "--models' when its record scores higher under the same protocol",
     )
     p.add_argument(
+        "--evaluate",
+        action="store_true",
+        help="with --promote: evaluate both models under the protocol given (--settings, "
+        "--episodes, --layouts, --protocol-seed) and compare those scores instead of the "
+        "records' (episodes that neither lineage's rounds were selected on)",
+    )
+    p.add_argument(
         "--rescore",
         action="store_true",
         help="train nothing: score --models' shipped model under --settings / --episodes / "
@@ -67,12 +78,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.promote:
-        res = promote(args.promote, args.preset, args.variant, args.models, commit=args.commit)
-        return _report(res)
     protocol = Protocol(
-        tuple(args.settings.split(",")), args.episodes, args.layouts, cr_limit=args.cr_limit
-    )
+        tuple(args.settings.split(",")), args.episodes, args.layouts, args.protocol_seed,
+        cr_limit=args.cr_limit,
+    )  # fmt: skip
+    if args.evaluate and not args.promote:
+        p.error("--evaluate goes with --promote")
+    if args.promote:
+        res = promote(args.promote, args.preset, args.variant, args.models, args.commit,
+                      protocol if args.evaluate else None, args.device)  # fmt: skip
+        return _report(res)
     if args.rescore:
         res = rescore(args.preset, args.variant, args.models, protocol, args.device, args.commit)
         return _report(res, "the record now holds this protocol")

@@ -299,6 +299,42 @@ def test_a_second_lineage_replaces_the_shipped_model_only_when_it_scores_higher(
     assert {p.name: p.read_bytes() for p in models.iterdir()} == before
 
 
+def test_a_lineage_can_be_promoted_on_episodes_neither_was_selected_on(tmp_path, monkeypatch):
+    """``promote(..., protocol=...)``: both models are evaluated on the same other episodes
+    and those scores decide; the shipped record keeps its lineage's protocol and score."""
+    import guide.workflows.accumulate as acc
+
+    held_out = dataclasses.replace(PROTOCOL, episodes=4, seed=2)
+    srs = {"models": 70.0, "two": 80.0, "three": 60.0}  # by whose weights a file holds
+    evaluated = []
+
+    def evaluate(path, protocol, device, plots=None):
+        assert protocol == held_out
+        evaluated.append(path.read_bytes().decode().split()[-1])
+        return {"cluttered-easy": {"sr": srs[evaluated[-1]], "cr": 20.0}}
+
+    monkeypatch.setattr(acc, "_evaluate", evaluate)
+    for folder, score in (("models", 90.0), ("two", 85.0), ("three", 99.0)):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "smoke-full.pt").write_bytes(f"weights {folder}".encode())
+        rec = {"protocol": PROTOCOL.as_dict(), "score": score, "metrics": {},
+               "lineage": [{"minutes": 1.0, "samples_total": 5}]}  # fmt: skip
+        (tmp_path / folder / "smoke-full.json").write_text(json.dumps(rec))
+    models = tmp_path / "models"
+    res = acc.promote(tmp_path / "two", "smoke", models_dir=models, protocol=held_out)
+    assert res.shipped and (res.score, res.previous) == (75.0, 65.0)  # SR less CR above 15
+    assert sorted(evaluated) == ["models", "two"]
+    record = json.loads((models / "smoke-full.json").read_text())
+    assert (models / "smoke-full.pt").read_bytes() == b"weights two"
+    assert record["score"] == 85.0 and record["protocol"] == PROTOCOL.as_dict()
+    assert record["promoted"]["protocol"] == held_out.as_dict()
+    assert (record["promoted"]["score"], record["promoted"]["replaced_score"]) == (75.0, 65.0)
+    res = acc.promote(tmp_path / "three", "smoke", models_dir=models, protocol=held_out)
+    assert not res.shipped and (res.score, res.previous) == (55.0, 75.0)  # its 99 does not count
+    assert evaluated[2:] == ["three", "two"]
+    assert (models / "smoke-full.pt").read_bytes() == b"weights two"
+
+
 def test_an_interrupted_round_scores_and_ships_nothing(tmp_path, monkeypatch):
     install = Runner._install_signals
 

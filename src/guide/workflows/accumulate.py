@@ -565,12 +565,20 @@ def promote(
     variant: str = "full",
     models_dir: str | os.PathLike = "models",
     commit: bool = False,
+    protocol: Protocol | None = None,
+    device: str = "cpu",
 ) -> RoundResult:
     """Ship another lineage's model: ``source_dir/<name>.*`` (a models folder that
     :func:`accumulate` rounds built up from scratch) replaces ``models_dir/<name>.*`` when its
     record scores higher under the same protocol. Its files are copied as they are (record,
     figures), the record gaining ``replaced``: the score, minutes and samples of the lineage
-    it replaced (which stays in git history). Nothing is evaluated again."""
+    it replaced (which stays in git history). Nothing is evaluated again.
+
+    With ``protocol``, both checkpoints are evaluated under it instead (a record of the very
+    same episodes serves as it is) and those scores decide: each record's score is the best of
+    its lineage's rounds on the protocol they were selected on, so two lineages compare fairly
+    only on episodes neither was chosen on. The shipped record keeps its own protocol and score
+    (later rounds compare with them) and notes the comparison under ``promoted``."""
     name = f"{preset}-{variant}"
     src, models = Path(source_dir), Path(models_dir)
     source_record = src / f"{name}.json"
@@ -579,16 +587,26 @@ def promote(
     record = json.loads(source_record.read_text())
     target = models / f"{name}.json"
     old: dict[str, Any] = json.loads(target.read_text()) if target.is_file() else {}
-    if old and old.get("protocol") != record.get("protocol"):
+    if protocol is not None:
+        score, previous, metrics = _compare(src / f"{name}.pt", record, models / f"{name}.pt",
+                                            old, protocol, device)  # fmt: skip
+        record["promoted"] = {
+            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "protocol": protocol.as_dict(), "score": score, "replaced_score": previous,
+            "metrics": metrics,
+        }  # fmt: skip
+    elif old and old.get("protocol") != record.get("protocol"):
         raise ValueError(
             f"{source_record} was scored under {record.get('protocol')}, {target} under "
             f"{old.get('protocol')}: score one under the other's protocol first "
-            "(accumulate --candidate)"
+            "(accumulate --candidate), or compare both under a third (promote's protocol)"
         )
-    score, previous = float(record["score"]), (float(old["score"]) if old else None)
+    else:
+        score, previous = float(record["score"]), (float(old["score"]) if old else None)
+        metrics = record.get("metrics", {})
     log.info("%s scores %.2f (shipped: %s)", src / name, score, _score_text(previous))
     if previous is not None and score <= previous:
-        return RoundResult(False, score, previous, record.get("metrics", {}), [], None)
+        return RoundResult(False, score, previous, metrics, [], None)
     if old:
         lineage = old.get("lineage", [])
         record["replaced"] = {
@@ -612,4 +630,24 @@ def promote(
     if commit:
         was = _score_text(previous)
         _commit(models, files, f"models: {name} from {src} scores {score:.2f} (was {was})")
-    return RoundResult(True, score, previous, record.get("metrics", {}), files, None)
+    return RoundResult(True, score, previous, metrics, files, None)
+
+
+def _compare(
+    source_pt: Path,
+    source: Mapping[str, Any],
+    shipped_pt: Path,
+    shipped: Mapping[str, Any],
+    protocol: Protocol,
+    device: str,
+) -> tuple[float, float | None, dict]:
+    """Both checkpoints' scores under ``protocol`` (the shipped one's None when there is
+    none) and the source's metrics."""
+    metrics = _shipped_metrics(source_pt, source, protocol, device)
+    score = protocol.score(metrics)
+    log.info("%s under %s: %.2f", source_pt, protocol.as_dict(), score)
+    if not shipped or not shipped_pt.is_file():
+        return score, None, metrics
+    previous = protocol.score(_shipped_metrics(shipped_pt, shipped, protocol, device))
+    log.info("%s under the same: %.2f", shipped_pt, previous)
+    return score, previous, metrics
