@@ -9,6 +9,7 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
     python scripts/accumulate.py --preset cpu --promote models/lineage-2  # ... ships when it scores higher
     python scripts/accumulate.py --preset cpu --promote models/lineage-2 --evaluate \
         --episodes 1000 --layouts 50 --protocol-seed 2  # ... higher on other episodes
+    python scripts/accumulate.py --preset cpu --promote models/lineage-3 --max-minutes 240  # budget
     python scripts/accumulate.py --preset cpu --rescore --settings ...  # the record under another protocol
 """
 
@@ -71,6 +72,13 @@ def main(argv: list[str] | None = None) -> int:
         "records' (episodes that neither lineage's rounds were selected on)",
     )
     p.add_argument(
+        "--max-minutes",
+        type=float,
+        metavar="MIN",
+        help="with --promote: a training budget [min] (the benchmark's: 240): DIR's lineage "
+        "must be within it, and a shipped lineage over it is replaced whatever the scores",
+    )
+    p.add_argument(
         "--rescore",
         action="store_true",
         help="train nothing: score --models' shipped model under --settings / --episodes / "
@@ -82,11 +90,12 @@ def main(argv: list[str] | None = None) -> int:
         tuple(args.settings.split(",")), args.episodes, args.layouts, args.protocol_seed,
         cr_limit=args.cr_limit,
     )  # fmt: skip
-    if args.evaluate and not args.promote:
-        p.error("--evaluate goes with --promote")
+    if (args.evaluate or args.max_minutes is not None) and not args.promote:
+        p.error("--evaluate and --max-minutes go with --promote")
     if args.promote:
         res = promote(args.promote, args.preset, args.variant, args.models, args.commit,
-                      protocol if args.evaluate else None, args.device)  # fmt: skip
+                      protocol if args.evaluate else None, args.device,
+                      args.max_minutes)  # fmt: skip
         return _report(res)
     if args.rescore:
         res = rescore(args.preset, args.variant, args.models, protocol, args.device, args.commit)

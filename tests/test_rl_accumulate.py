@@ -335,6 +335,39 @@ def test_a_lineage_can_be_promoted_on_episodes_neither_was_selected_on(tmp_path,
     assert (models / "smoke-full.pt").read_bytes() == b"weights two"
 
 
+def test_a_lineage_over_the_training_budget_does_not_count(tmp_path):
+    """``promote(..., max_minutes=...)``: a source that trained longer is refused; a shipped
+    lineage that did is replaced by one within the budget, though it scored higher."""
+    from guide.workflows.accumulate import promote
+
+    def lineage(folder, score, minutes):
+        folder.mkdir()
+        (folder / "smoke-full.pt").write_bytes(f"weights {score}".encode())
+        lin = [{"minutes": minutes / 2, "samples_total": n} for n in (5, 9)]
+        rec = {"protocol": PROTOCOL.as_dict(), "score": score, "metrics": {}, "lineage": lin}
+        (folder / "smoke-full.json").write_text(json.dumps(rec))
+
+    models, within, over = (tmp_path / n for n in ("models", "within", "over"))
+    lineage(models, 90.0, 229.0)
+    lineage(within, 89.0, 239.0)
+    assert not promote(within, "smoke", models_dir=models, max_minutes=240.0).shipped
+    shipped = json.loads((models / "smoke-full.json").read_text())
+    shipped["wall_minutes"] = 242.0  # measured: its budgets left the checkpoint writes out
+    (models / "smoke-full.json").write_text(json.dumps(shipped))
+    lineage(over, 95.0, 241.0)
+    with pytest.raises(ValueError, match="241.0 min, over the 240-min budget"):
+        promote(over, "smoke", models_dir=models, max_minutes=240.0)
+    assert not promote(within, "smoke", models_dir=models).shipped  # 89 < 90: no budget given
+    res = promote(within, "smoke", models_dir=models, max_minutes=240.0)
+    assert res.shipped and (res.score, res.previous) == (89.0, 90.0)
+    assert (models / "smoke-full.pt").read_bytes() == b"weights 89.0"
+    replaced = json.loads((models / "smoke-full.json").read_text())["replaced"]
+    assert replaced == {"score": 90.0, "minutes": 242.0, "samples_total": 9,
+                        "over_budget_minutes": 240.0}  # fmt: skip
+    lineage(tmp_path / "lower", 80.0, 100.0)  # both within: the scores decide again
+    assert not promote(tmp_path / "lower", "smoke", models_dir=models, max_minutes=240.0).shipped
+
+
 def test_an_interrupted_round_scores_and_ships_nothing(tmp_path, monkeypatch):
     install = Runner._install_signals
 

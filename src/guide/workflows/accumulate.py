@@ -567,6 +567,7 @@ def promote(
     commit: bool = False,
     protocol: Protocol | None = None,
     device: str = "cpu",
+    max_minutes: float | None = None,
 ) -> RoundResult:
     """Ship another lineage's model: ``source_dir/<name>.*`` (a models folder that
     :func:`accumulate` rounds built up from scratch) replaces ``models_dir/<name>.*`` when its
@@ -578,7 +579,11 @@ def promote(
     same episodes serves as it is) and those scores decide: each record's score is the best of
     its lineage's rounds on the protocol they were selected on, so two lineages compare fairly
     only on episodes neither was chosen on. The shipped record keeps its own protocol and score
-    (later rounds compare with them) and notes the comparison under ``promoted``."""
+    (later rounds compare with them) and notes the comparison under ``promoted``.
+
+    With ``max_minutes`` (a training budget, e.g. the benchmark's 4 hours), a source lineage
+    that trained longer is refused, and a shipped one that did is replaced whatever the scores
+    (the comparison is still made and recorded): a model over the budget does not count."""
     name = f"{preset}-{variant}"
     src, models = Path(source_dir), Path(models_dir)
     source_record = src / f"{name}.json"
@@ -587,6 +592,7 @@ def promote(
     record = json.loads(source_record.read_text())
     target = models / f"{name}.json"
     old: dict[str, Any] = json.loads(target.read_text()) if target.is_file() else {}
+    over = _over_budget(record, old, max_minutes, source_record)
     if protocol is not None:
         score, previous, metrics = _compare(src / f"{name}.pt", record, models / f"{name}.pt",
                                             old, protocol, device)  # fmt: skip
@@ -605,15 +611,17 @@ def promote(
         score, previous = float(record["score"]), (float(old["score"]) if old else None)
         metrics = record.get("metrics", {})
     log.info("%s scores %.2f (shipped: %s)", src / name, score, _score_text(previous))
-    if previous is not None and score <= previous:
+    if previous is not None and score <= previous and not over:
         return RoundResult(False, score, previous, metrics, [], None)
     if old:
         lineage = old.get("lineage", [])
         record["replaced"] = {
             "score": previous,
-            "minutes": sum(float(r.get("minutes") or 0.0) for r in lineage),
+            "minutes": _lineage_minutes(old),
             "samples_total": int(lineage[-1]["samples_total"]) if lineage else 0,
         }
+        if over:
+            record["replaced"]["over_budget_minutes"] = max_minutes
     models.mkdir(parents=True, exist_ok=True)
     files = []
     for path in sorted(src.glob(f"{name}[.-]*")):
@@ -631,6 +639,39 @@ def promote(
         was = _score_text(previous)
         _commit(models, files, f"models: {name} from {src} scores {score:.2f} (was {was})")
     return RoundResult(True, score, previous, metrics, files, None)
+
+
+def _lineage_minutes(record: Mapping[str, Any]) -> float:
+    """The training time [min] of a record's lineage, all its rounds together: its measured
+    ``wall_minutes`` where the record has them (rounds whose budgets left time out, before
+    2026-12-24), else its rounds' budgets."""
+    if record.get("wall_minutes") is not None:
+        return float(record["wall_minutes"])
+    return sum(float(r.get("minutes") or 0.0) for r in record.get("lineage", []))
+
+
+def _over_budget(
+    source: Mapping[str, Any],
+    shipped: Mapping[str, Any],
+    max_minutes: float | None,
+    source_record: Path,
+) -> bool:
+    """Whether the shipped lineage trained longer than ``max_minutes`` (then any source within
+    it replaces it); a source over it is refused."""
+    if max_minutes is None:
+        return False
+    minutes = _lineage_minutes(source)
+    if minutes > max_minutes:
+        raise ValueError(
+            f"{source_record}'s lineage trained {minutes:.1f} min, over the {max_minutes:g}-min "
+            "budget: it cannot ship"
+        )
+    shipped_minutes = _lineage_minutes(shipped)
+    if shipped_minutes > max_minutes:
+        log.info("the shipped lineage trained %.1f min, over the %g-min budget: it is replaced",
+                 shipped_minutes, max_minutes)  # fmt: skip
+        return True
+    return False
 
 
 def _compare(
