@@ -9,6 +9,7 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
     python scripts/accumulate.py --preset cpu --promote models/lineage-2  # ... ships when it scores higher
     python scripts/accumulate.py --preset cpu --promote models/lineage-2 --evaluate \
         --episodes 1000 --layouts 50 --protocol-seed 2  # ... higher on other episodes
+    python scripts/accumulate.py --preset cpu --stages dagger --minutes 13.8 --max-minutes 240
     python scripts/accumulate.py --preset cpu --promote models/lineage-3 --max-minutes 240  # budget
     python scripts/accumulate.py --preset cpu --rescore --settings ...  # the record under another protocol
 """
@@ -75,8 +76,10 @@ def main(argv: list[str] | None = None) -> int:
         "--max-minutes",
         type=float,
         metavar="MIN",
-        help="with --promote: a training budget [min] (the benchmark's: 240): DIR's lineage "
-        "must be within it, and a shipped lineage over it is replaced whatever the scores",
+        help="a training budget [min] for a whole lineage (the benchmark's: 240): a round that "
+        "would take the shipped lineage past it is refused before it trains; with --promote, "
+        "DIR's lineage must be within it, and a shipped lineage over it is replaced whatever "
+        "the scores",
     )
     p.add_argument(
         "--rescore",
@@ -90,8 +93,10 @@ def main(argv: list[str] | None = None) -> int:
         tuple(args.settings.split(",")), args.episodes, args.layouts, args.protocol_seed,
         cr_limit=args.cr_limit,
     )  # fmt: skip
-    if (args.evaluate or args.max_minutes is not None) and not args.promote:
-        p.error("--evaluate and --max-minutes go with --promote")
+    if args.evaluate and not args.promote:
+        p.error("--evaluate goes with --promote")
+    if args.max_minutes is not None and args.rescore:
+        p.error("--max-minutes goes with a round or --promote, not --rescore")
     if args.promote:
         res = promote(args.promote, args.preset, args.variant, args.models, args.commit,
                       protocol if args.evaluate else None, args.device,
@@ -114,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         stages=tuple(args.stages.split(",")) if args.stages else None,
         fresh=args.fresh,
         overrides=parse_overrides(args.set),
+        max_minutes=args.max_minutes,
     )
     return _report(res)
 

@@ -218,6 +218,25 @@ def test_a_continuing_round_keeps_the_curriculum_it_is_given(tmp_path):
     assert ran["env.curriculum.goal_distance_init"] == cur["goal_distance_init"]
 
 
+def test_a_round_counts_against_its_lineage_budget(tmp_path, monkeypatch):
+    """``max_minutes``: a round that would take the shipped lineage past the budget is refused
+    before it trains; a record's measured ``wall_minutes`` grow by each round that ships."""
+    import guide.workflows.accumulate as acc
+
+    models = tmp_path / "models"
+    kw = dict(models_dir=models, protocol=PROTOCOL, out=tmp_path / "runs", progress=False)
+    assert accumulate("smoke", minutes=5.0, overrides=FAST, max_minutes=5.0, **kw).shipped
+    record_path = models / "smoke-full.json"
+    record = json.loads(record_path.read_text())
+    record_path.write_text(json.dumps({**record, "score": -1.0, "wall_minutes": 7.0}))
+    more = {**FAST, "runner.iterations": 3}
+    assert accumulate("smoke", minutes=5.0, overrides=more, max_minutes=12.0, **kw).shipped
+    assert json.loads(record_path.read_text())["wall_minutes"] == 12.0
+    monkeypatch.setattr(acc, "_train_round", lambda *a, **k: pytest.fail("it trained"))
+    with pytest.raises(ValueError, match=r"12.0 min: a 5-min round .* \(3.0 min left\)"):
+        accumulate("smoke", minutes=5.0, overrides=more, max_minutes=15.0, **kw)
+
+
 def test_the_default_protocol_matches_the_shipped_record():
     """A field added to the protocol at its default leaves earlier records comparable."""
     from pathlib import Path

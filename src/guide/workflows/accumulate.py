@@ -429,6 +429,7 @@ def accumulate(
     progress: bool = True,
     stages: Sequence[str] | None = None,
     fresh: bool = False,
+    max_minutes: float | None = None,
 ) -> RoundResult:
     """One accumulation round (see the module docstring).
 
@@ -449,6 +450,8 @@ def accumulate(
             ``estimator`` when continuing a shipped model).
         fresh: the ``candidate`` was trained from scratch, not from the shipped model: if it
             ships, its run starts a new lineage (and record) instead of extending the old one.
+        max_minutes: a training budget [min] for the whole lineage (the benchmark's 240): a
+            round that would take the shipped lineage past it is refused before it trains.
     """
     from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
 
@@ -461,6 +464,7 @@ def accumulate(
 
     trained = None
     if candidate is None:
+        _check_round_budget({} if fresh else record, minutes, max_minutes)
         trained = _train_round(preset, variant, name, shipped_pt, minutes, device, out,
                                overrides, seed, progress, stages)  # fmt: skip
         candidate = trained.checkpoint
@@ -504,6 +508,9 @@ def accumulate(
             "lineage": lineage,
             "curve": curve,
         }
+        if record.get("wall_minutes") is not None:  # measured until now, plus this round's
+            added = float(lineage[-1]["minutes"] or 0.0)
+            new_record["wall_minutes"] = float(record["wall_minutes"]) + added
         message = (
             f"models: {name} scores {score:.2f} (was {was}), "
             f"iteration {int(cand['iteration'])}"
@@ -651,6 +658,20 @@ def _lineage_minutes(record: Mapping[str, Any]) -> float:
     if record.get("wall_minutes") is not None:
         return float(record["wall_minutes"])
     return sum(float(r.get("minutes") or 0.0) for r in record.get("lineage", []))
+
+
+def _check_round_budget(
+    record: Mapping[str, Any], minutes: float, max_minutes: float | None
+) -> None:
+    """Refuse a round of ``minutes`` that would take ``record``'s lineage past the budget."""
+    if max_minutes is None:
+        return
+    spent = _lineage_minutes(record)
+    if spent + minutes > max_minutes:
+        raise ValueError(
+            f"the lineage has trained {spent:.1f} min: a {minutes:g}-min round would take it past "
+            f"the {max_minutes:g}-min budget ({max_minutes - spent:.1f} min left)"
+        )
 
 
 def _over_budget(
