@@ -645,7 +645,7 @@ def promote(
     if commit:
         was = _score_text(previous)
         if over:
-            minutes = _lineage_minutes(old)
+            minutes = record["replaced"]["minutes"]
             was += f", a lineage of {minutes:.1f} min, over the {max_minutes:g}-min budget"
         _commit(models, files, f"models: {name} from {src} scores {score:.2f} (was {was})")
     return RoundResult(True, score, previous, metrics, files, None)
