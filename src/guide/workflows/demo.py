@@ -48,14 +48,21 @@ SHORT_BUDGET = {
     "dagger.teacher_behind": 4.0,
     "network.odometry_velocity": "command",
     "dagger.ema_decay": 0.9,
+    "dagger.teacher_escape": 0.55,
+    "dagger.collision_weight": 1.0,
+    "env.curriculum.terrain": False,
+    "env.curriculum.max_init_level": 2,
 }
 """What the demo's own run changes in a recipe with a ``dagger`` stage (``DemoConfig.
 short_budget``), each measured on its 12 minutes (docs/training.md): four times as many
 gradient steps on mini-batches of a quarter the size (8 envs), the field teacher without its
 two rules (the position-first approach and the turn commitment: labels a student learns
 later), the odometry prior integrating the executed command (the velocity head is barely
-trained after one estimator collection), and DAgger handing on the average of its weights
-over about its last 10 iterations instead of the last ones."""
+trained after one estimator collection), DAgger handing on the average of its weights
+over about its last 10 iterations instead of the last ones, the lineage's two collision rules
+(the teacher steps away from obstacles nearer than 0.55 m, the steps before a contact weigh
+twice), and the terrain rows fixed at the three easiest (difficulty 0, 0.25, 0.5, around the
+reduced suite's 0.25 and 0.3) instead of promoted by the teacher's successes."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,10 +83,10 @@ class DemoConfig:
     """Training seed (the evaluation uses its own, disjoint layout seeds)."""
     settings: tuple[str, ...] = ("cluttered-easy", "maze-easy")
     """Benchmark settings of the reduced suite."""
-    layouts: int = 5
+    layouts: int = 10
     """Layouts per setting."""
-    episodes: int = 20
-    """Episodes per setting."""
+    episodes: int = 50
+    """Episodes per setting (50: an SR within about +-13 points)."""
     timeout_s: float = 60.0
     """Episode time limit of the evaluation [s] (the benchmark's 60 s)."""
     baselines: bool = True
@@ -102,8 +109,9 @@ class DemoConfig:
     short_budget: bool = True
     """Train with the short-budget settings (``guide.workflows.demo.SHORT_BUDGET``: four
     times the DAgger gradient steps on 8-env mini-batches, the field teacher without its two
-    rules, the odometry prior on the executed command, the average of DAgger's last weights)
-    when the recipe has a ``dagger`` stage; off: the preset as it is."""
+    rules, the odometry prior on the executed command, the average of DAgger's last weights,
+    the two collision rules, the three easiest terrain rows) when the recipe has a ``dagger``
+    stage; off: the preset as it is."""
     set: tuple[str, ...] = ()
     """``KEY=VALUE`` overrides of the training config (``--set dagger.learning_rate=1e-3``),
     applied last (``stages`` among them before the time budget is split over them)."""
