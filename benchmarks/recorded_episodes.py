@@ -2,13 +2,14 @@
 eval`` does, deterministic) through a recording wrapper of its controller.
 
 ``episode_parser`` gives the common command line (checkpoint, setting, episodes, layouts,
-seed, device); ``run_recorded`` plays the episodes with ``wrap(policy, env, rows)`` around the
+seed, device, locomotion backend); ``run_recorded`` plays the episodes with ``wrap(policy, env, rows)`` around the
 checkpoint's controller, the wrapper appending what it records to ``rows``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -26,6 +27,7 @@ def episode_parser(doc: str, episodes: int, layouts: int) -> argparse.ArgumentPa
     p.add_argument("--layouts", type=int, default=layouts)
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--backend", default=None, help="locomotion backend (default: the checkpoint's)")
     return p
 
 
@@ -35,6 +37,8 @@ def run_recorded(
     """``(metrics, episode log, rows, step_dt)`` of the setting's episodes, ``num_envs`` at a
     time, driven by ``wrap(policy, env, rows)``."""
     factory, env_cfg, _ = controller_factory(args.checkpoint, None, args.device, True, args.seed)
+    if getattr(args, "backend", None):
+        env_cfg = dataclasses.replace(env_cfg, locomotion_backend=args.backend)
     rows: list = []
     dt: dict[str, float] = {}
 

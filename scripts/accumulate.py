@@ -10,6 +10,7 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
     python scripts/accumulate.py --preset cpu --promote models/lineage-2 --evaluate \
         --episodes 1000 --layouts 50 --protocol-seed 2  # ... higher on other episodes
     python scripts/accumulate.py --preset cpu --stages dagger --minutes 13.8 --max-minutes 240
+    python scripts/accumulate.py --preset cpu --candidate runs/<run>/dagger.pt --confirm-seed 4  # decided on other episodes
     python scripts/accumulate.py --preset cpu --promote models/lineage-3 --max-minutes 240  # budget
     python scripts/accumulate.py --preset cpu --rescore --settings ...  # the record under another protocol
 """
@@ -17,6 +18,7 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import signal
 import sys
@@ -73,6 +75,16 @@ def main(argv: list[str] | None = None) -> int:
         "records' (episodes that neither lineage's rounds were selected on)",
     )
     p.add_argument(
+        "--confirm-seed",
+        type=int,
+        metavar="SEED",
+        help="a round: decide on other episodes than the protocol's, this seed's (the protocol's "
+        "settings, --confirm-episodes over --confirm-layouts), both models evaluated on them; "
+        "the record keeps the protocol's score",
+    )
+    p.add_argument("--confirm-episodes", type=int, default=1000, help="... per setting")
+    p.add_argument("--confirm-layouts", type=int, default=50, help="... per setting")
+    p.add_argument(
         "--max-minutes",
         type=float,
         metavar="MIN",
@@ -97,6 +109,12 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--evaluate goes with --promote")
     if args.max_minutes is not None and args.rescore:
         p.error("--max-minutes goes with a round or --promote, not --rescore")
+    if args.confirm_seed is not None and (args.promote or args.rescore):
+        p.error("--confirm-seed goes with a round (use --evaluate with --promote)")
+    confirm = None
+    if args.confirm_seed is not None:
+        confirm = dataclasses.replace(protocol, episodes=args.confirm_episodes,
+                                      layouts=args.confirm_layouts, seed=args.confirm_seed)  # fmt: skip
     if args.promote:
         res = promote(args.promote, args.preset, args.variant, args.models, args.commit,
                       protocol if args.evaluate else None, args.device,
@@ -120,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         fresh=args.fresh,
         overrides=parse_overrides(args.set),
         max_minutes=args.max_minutes,
+        confirm=confirm,
     )
     return _report(res)
 
@@ -133,6 +152,10 @@ def _report(res: RoundResult, verdict: str | None = None) -> int:
     prev = "none" if res.previous is None else f"{res.previous:.2f}"
     verdict = verdict or ("shipped" if res.shipped else "kept the previous checkpoint")
     print(f"score {res.score:.2f} (previous {prev}): {verdict}")
+    if res.confirmed is not None:
+        c = res.confirmed
+        print(f"  decided under {c['protocol']}: {c['score']:.2f} against the shipped "
+              f"{c['replaced_score']:.2f}")  # fmt: skip
     for setting, m in res.metrics.items():
         keys = ("sr", "cr", "at_s", "mte_target_m")
         figures = (f"{k} {m[k]:.3g}" for k in keys if m.get(k) is not None)

@@ -354,6 +354,51 @@ def test_a_lineage_can_be_promoted_on_episodes_neither_was_selected_on(tmp_path,
     assert (models / "smoke-full.pt").read_bytes() == b"weights two"
 
 
+def test_a_round_can_be_decided_on_episodes_no_round_was_selected_on(tmp_path, monkeypatch):
+    """``accumulate(..., confirm=...)``: a candidate below the record on the protocol's episodes
+    ships when it scores higher than the shipped model on the confirm protocol's; the record
+    keeps the protocol's score, and the next round reuses the shipped model's confirm figures."""
+    import guide.workflows.accumulate as acc
+    from guide.cli.train import main as train_main
+
+    out = tmp_path / "runs"
+    assert train_main(["--preset", "smoke", "--out", str(out), "--runner.run-name", "r"]) == 0
+    models = tmp_path / "models"
+    models.mkdir()
+    (models / "smoke-full.pt").write_bytes(b"weights shipped")
+    rec = {"protocol": PROTOCOL.as_dict(), "score": 90.0, "metrics": {},
+           "lineage": [{"minutes": 1.0, "samples_total": 5, "iteration": 0}]}  # fmt: skip
+    (models / "smoke-full.json").write_text(json.dumps(rec))
+    confirm = dataclasses.replace(PROTOCOL, episodes=4, seed=4)
+    srs = {(False, 0): 80.0, (False, 4): 75.0, (True, 4): 70.0}  # (shipped?, seed): SR
+    evaluated = []
+
+    def evaluate(path, protocol, device, plots=None):
+        shipped = path.parent == models
+        evaluated.append((shipped, protocol.seed))
+        return {"cluttered-easy": {"sr": srs[shipped, protocol.seed], "cr": 0.0}}
+
+    monkeypatch.setattr(acc, "_evaluate", evaluate)
+    res = accumulate("smoke", models_dir=models, candidate=out / "r" / "last.pt",
+                     protocol=PROTOCOL, confirm=confirm)  # fmt: skip
+    assert res.shipped and (res.score, res.previous) == (80.0, 90.0)
+    assert (res.confirmed["score"], res.confirmed["replaced_score"]) == (75.0, 70.0)
+    assert sorted(evaluated) == [(False, 0), (False, 4), (True, 4)]
+    record = json.loads((models / "smoke-full.json").read_text())
+    assert record["score"] == 80.0 and record["protocol"] == PROTOCOL.as_dict()
+    assert record["confirmed"]["protocol"] == confirm.as_dict()
+    assert record["lineage"][-1]["confirmed_score"] == 75.0
+    shipped = (models / "smoke-full.pt").read_bytes()
+
+    srs[False, 4] = 74.0  # the next candidate: below the shipped model's 75 on those episodes
+    evaluated.clear()
+    res = accumulate("smoke", models_dir=models, candidate=out / "r" / "last.pt",
+                     protocol=PROTOCOL, confirm=confirm)  # fmt: skip
+    assert not res.shipped and res.confirmed["replaced_score"] == 75.0
+    assert evaluated == [(False, 0), (False, 4)]  # the shipped model's figures from its record
+    assert (models / "smoke-full.pt").read_bytes() == shipped
+
+
 def test_a_lineage_over_the_training_budget_does_not_count(tmp_path):
     """``promote(..., max_minutes=...)``: a source that trained longer is refused; a shipped
     lineage that did is replaced by one within the budget, though it scored higher."""

@@ -21,7 +21,9 @@
    float16 weights that ship) under the protocol.
 4. Evaluate the previous checkpoint too, under the same protocol, unless its record already
    holds that protocol.
-5. Replace ``<name>.pt`` only when the candidate scores higher.
+5. Replace ``<name>.pt`` only when the candidate scores higher; with a ``confirm`` protocol
+   (episodes the rounds were not selected on), when it scores higher than the shipped
+   checkpoint under that one, both evaluated on it.
 
 A lineage that started from scratch in another models folder (``--models models/lineage-2``)
 replaces the shipped one through :func:`promote` once its record scores higher under the same
@@ -120,6 +122,9 @@ class RoundResult:
     """Files written under ``models/`` (empty when nothing shipped)."""
     run_dir: Path | None
     """The training run's directory (None with a given candidate)."""
+    confirmed: dict[str, Any] | None = None
+    """With a ``confirm`` protocol: both checkpoints' scores under it (``score``,
+    ``replaced_score``), the one that decided."""
 
 
 def _evaluate(path: Path, protocol: Protocol, device: str, plots: Path | None = None) -> dict:
@@ -430,6 +435,7 @@ def accumulate(
     stages: Sequence[str] | None = None,
     fresh: bool = False,
     max_minutes: float | None = None,
+    confirm: Protocol | None = None,
 ) -> RoundResult:
     """One accumulation round (see the module docstring).
 
@@ -452,6 +458,14 @@ def accumulate(
             ships, its run starts a new lineage (and record) instead of extending the old one.
         max_minutes: a training budget [min] for the whole lineage (the benchmark's 240): a
             round that would take the shipped lineage past it is refused before it trains.
+        confirm: a second protocol, on episodes no round was selected on, that decides instead
+            of ``protocol``: the shipped record's score is the best of its lineage's rounds on
+            ``protocol``'s episodes, which a candidate of the same quality beats less often
+            than half the time. Both checkpoints are evaluated under it (the shipped one's
+            metrics come from its record's ``confirmed`` when that holds this protocol); the
+            record still holds the candidate's ``protocol`` score, and ``confirmed`` notes the
+            comparison. A protocol that decided a round holds a shipped model chosen on it:
+            give the next one other episodes (another seed).
     """
     from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
 
@@ -483,8 +497,14 @@ def accumulate(
         was = _score_text(previous)
         log.info("candidate %s: score %.2f (previous %s)", candidate, score, was)
         run_dir = trained.run_dir if trained else None
-        if previous is not None and score <= previous:
-            return RoundResult(False, score, previous, metrics, [], run_dir)
+        confirmed = None
+        if confirm is not None and previous is not None:
+            confirmed = _confirm(cand_pt, shipped_pt, record, confirm, device)
+            better = confirmed["score"] > confirmed["replaced_score"]
+        else:
+            better = previous is None or score > previous
+        if not better:
+            return RoundResult(False, score, previous, metrics, [], run_dir, confirmed)
 
         os.replace(cand_pt, shipped_pt)
         lineage = list(record.get("lineage", []))
@@ -492,6 +512,8 @@ def accumulate(
         base_iteration = int(lineage[-1]["iteration"]) if lineage else 0
         lineage.append(_lineage_entry(cand, candidate, base_samples, base_iteration, trained,
                                       minutes, device, score, seed))  # fmt: skip
+        if confirmed is not None:
+            lineage[-1]["confirmed_score"] = confirmed["score"]
         curve = list(record.get("curve", []))
         if trained and trained.history:
             every = max(1, len(trained.history) // 200)
@@ -508,6 +530,9 @@ def accumulate(
             "lineage": lineage,
             "curve": curve,
         }
+        new_record.pop("confirmed", None)  # it described the model this one replaces
+        if confirmed is not None:
+            new_record["confirmed"] = confirmed
         if record.get("wall_minutes") is not None:  # measured until now, plus this round's
             added = float(lineage[-1]["minutes"] or 0.0)
             new_record["wall_minutes"] = float(record["wall_minutes"]) + added
@@ -515,10 +540,38 @@ def accumulate(
             f"models: {name} scores {score:.2f} (was {was}), "
             f"iteration {int(cand['iteration'])}"
         )
+        if confirmed is not None:
+            c = confirmed["protocol"]
+            message += (
+                f"; decided on {c['episodes']} episodes per setting of seed {c['seed']}: "
+                f"{confirmed['score']:.2f} against {confirmed['replaced_score']:.2f}"
+            )
         files = _publish(models, name, new_record, plots, message if commit else None)
-        return RoundResult(True, score, previous, metrics, [shipped_pt, *files], run_dir)
+        return RoundResult(True, score, previous, metrics, [shipped_pt, *files], run_dir,
+                           confirmed)  # fmt: skip
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _confirm(
+    cand_pt: Path, shipped_pt: Path, record: Mapping[str, Any], confirm: Protocol, device: str
+) -> dict[str, Any]:
+    """Both checkpoints under ``confirm``: the record's ``confirmed`` entry of the candidate
+    (``protocol``, ``score``, ``metrics``, ``replaced_score``). The shipped checkpoint's
+    metrics come from its record when it was confirmed on these very episodes."""
+    metrics = _evaluate(cand_pt, confirm, device)
+    held = record.get("confirmed") or {}
+    if held.get("protocol") == confirm.as_dict() and held.get("metrics"):
+        shipped_metrics = held["metrics"]
+    else:
+        shipped_metrics = _evaluate(shipped_pt, confirm, device)
+    score, previous = confirm.score(metrics), confirm.score(shipped_metrics)
+    log.info("under %s: candidate %.2f, shipped %.2f", confirm.as_dict(), score, previous)
+    return {
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "protocol": confirm.as_dict(), "score": score, "metrics": metrics,
+        "replaced_score": previous,
+    }  # fmt: skip
 
 
 def rescore(
