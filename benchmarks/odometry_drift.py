@@ -27,22 +27,15 @@ import numpy as np
 import torch
 
 from guide.contracts import PROPRIO_SLICES
-from recorded_episodes import episode_parser, run_recorded
+from recorded_episodes import Recorder, episode_parser, run_recorded
 
 
-class Recorder:
-    """Wraps a :class:`guide.eval.controllers.PolicyController`; keeps what each step saw."""
+class PoseRecorder(Recorder):
+    """Keeps the prior's pose, the step's planar velocities and the goal, true and estimated."""
 
-    def __init__(self, policy, env, rows: list) -> None:
-        self.policy, self.env, self.rows = policy, env, rows
-
-    def reset(self, done: torch.Tensor) -> None:
-        self.policy.reset(done)
-
-    def act(self, obs: dict[str, torch.Tensor]):
-        action, anchors = self.policy.act(obs)
+    def record(self, obs: dict[str, torch.Tensor], anchors: dict[str, torch.Tensor]) -> dict:
         n = self.env.num_envs
-        self.rows.append({
+        return {
             "pose": self.policy.state["pose"][:n].clone(),
             "cmd": obs["prop_high"][:, -1, PROPRIO_SLICES["a_prev"]][:, :2].clone(),
             "vel": obs["vel_b"][:, :2].clone(),
@@ -52,8 +45,7 @@ class Recorder:
             "ghat": anchors["goal"][:, :2].clone(),
             "active": self.env.active.clone(),
             "episode": self.env.episode_index.clone(),
-        })  # fmt: skip
-        return action, anchors
+        }
 
 
 def _true_pose(spawn_b: np.ndarray) -> np.ndarray:
@@ -99,7 +91,7 @@ def main(argv: list[str] | None = None) -> None:
     def recording(policy, env, rows):
         if "pose" not in policy.state:
             raise SystemExit(f"{args.checkpoint} has no odometry prior (network.odometry_prior)")
-        return Recorder(policy, env, rows)
+        return PoseRecorder(policy, env, rows)
 
     metrics, log, rows, dt = run_recorded(args, recording, num_envs=50)
     errors = episode_errors(rows, dt)

@@ -3,7 +3,8 @@ eval`` does, deterministic) through a recording wrapper of its controller.
 
 ``episode_parser`` gives the common command line (checkpoint, setting, episodes, layouts,
 seed, device, locomotion backend); ``run_recorded`` plays the episodes with ``wrap(policy, env, rows)`` around the
-checkpoint's controller, the wrapper appending what it records to ``rows``.
+checkpoint's controller, the wrapper appending what it records to ``rows``; ``Recorder`` is
+such a wrapper around the policy, for a diagnostic that only watches.
 """
 
 from __future__ import annotations
@@ -16,6 +17,26 @@ from typing import Any
 from guide.config.eval import EvalConfig
 from guide.eval.runner import evaluate_setting
 from guide.workflows.evaluate import controller_factory
+
+
+class Recorder:
+    """Wraps a :class:`guide.eval.controllers.PolicyController` and appends what
+    :meth:`record` keeps of each step to ``rows``; the policy acts as it would."""
+
+    def __init__(self, policy, env, rows: list) -> None:
+        self.policy, self.env, self.rows = policy, env, rows
+
+    def reset(self, done) -> None:
+        self.policy.reset(done)
+
+    def act(self, obs: dict):
+        action, anchors = self.policy.act(obs)
+        self.rows.append(self.record(obs, anchors))
+        return action, anchors
+
+    def record(self, obs: dict, anchors: dict) -> dict:
+        """The row of this step (tensors of the env's batch), before it is taken."""
+        raise NotImplementedError
 
 
 def episode_parser(doc: str, episodes: int, layouts: int) -> argparse.ArgumentParser:

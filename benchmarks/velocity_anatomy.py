@@ -21,31 +21,22 @@ import numpy as np
 import torch
 
 from guide.contracts import ANCHOR_KEYS
-from recorded_episodes import episode_parser, run_recorded
+from recorded_episodes import Recorder, episode_parser, run_recorded
 
 
-class Recorder:
-    """Wraps a :class:`guide.eval.controllers.PolicyController`; keeps the velocity of each
-    step and the base height before it."""
+class VelocityRecorder(Recorder):
+    """Keeps the velocity of each step, true and estimated, and the base height before it."""
 
-    def __init__(self, policy, env, rows: list) -> None:
-        self.policy, self.env, self.rows = policy, env, rows
-
-    def reset(self, done: torch.Tensor) -> None:
-        self.policy.reset(done)
-
-    def act(self, obs: dict[str, torch.Tensor]):
-        action, anchors = self.policy.act(obs)
+    def record(self, obs: dict[str, torch.Tensor], anchors: dict[str, torch.Tensor]) -> dict:
         if "vel" not in anchors:
             raise SystemExit("this checkpoint has no velocity head")
-        self.rows.append({
+        return {
             "vel": obs[ANCHOR_KEYS["vel"]][:, :3].clone(),
             "vhat": anchors["vel"][:, :3].clone(),
             "z": self.env.base_pos_w[:, 2].clone(),
             "active": self.env.active.clone(),
             "episode": self.env.episode_index.clone(),
-        })  # fmt: skip
-        return action, anchors
+        }
 
 
 def _corr(a: np.ndarray, b: np.ndarray) -> float:
@@ -76,7 +67,7 @@ def anatomy(rows: list, dt: float) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> None:
     args = episode_parser(__doc__, episodes=50, layouts=10).parse_args(argv)
-    metrics, _, rows, dt = run_recorded(args, Recorder, num_envs=50)
+    metrics, _, rows, dt = run_recorded(args, VelocityRecorder, num_envs=50)
     a = anatomy(rows, dt)
     backend = args.backend or "the checkpoint's backend"
     print(f"{args.setting} on {backend} (eval seed {args.seed}): SR {metrics['sr']:.1f} %, "
