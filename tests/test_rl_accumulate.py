@@ -397,6 +397,9 @@ def test_a_round_can_be_decided_on_episodes_no_round_was_selected_on(tmp_path, m
     assert not res.shipped and res.confirmed["replaced_score"] == 75.0
     assert evaluated == [(False, 0), (False, 4)]  # the shipped model's figures from its record
     assert (models / "smoke-full.pt").read_bytes() == shipped
+    with pytest.raises(ValueError, match="another seed"):
+        accumulate("smoke", models_dir=models, candidate=out / "r" / "last.pt",
+                   protocol=PROTOCOL, confirm=PROTOCOL)  # fmt: skip
 
 
 def test_a_lineage_over_the_training_budget_does_not_count(tmp_path):

@@ -470,6 +470,8 @@ def accumulate(
     from guide.rl.checkpoint import load_checkpoint, ship_checkpoint
 
     protocol = protocol or Protocol()
+    if confirm is not None and confirm.same_episodes(protocol.as_dict()):
+        raise ValueError("the confirm protocol plays the protocol's own episodes: give another seed")
     models = Path(models_dir)
     models.mkdir(parents=True, exist_ok=True)
     name = f"{preset}-{variant}"
