@@ -562,11 +562,7 @@ def _confirm(
     (``protocol``, ``score``, ``metrics``, ``replaced_score``). The shipped checkpoint's
     metrics come from its record when it was confirmed on these very episodes."""
     metrics = _evaluate(cand_pt, confirm, device)
-    held = record.get("confirmed") or {}
-    if held.get("protocol") == confirm.as_dict() and held.get("metrics"):
-        shipped_metrics = held["metrics"]
-    else:
-        shipped_metrics = _evaluate(shipped_pt, confirm, device)
+    shipped_metrics = _shipped_metrics(shipped_pt, record.get("confirmed") or {}, confirm, device)
     score, previous = confirm.score(metrics), confirm.score(shipped_metrics)
     log.info("under %s: candidate %.2f, shipped %.2f", confirm.as_dict(), score, previous)
     return {
