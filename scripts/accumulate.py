@@ -13,6 +13,7 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
     python scripts/accumulate.py --preset cpu --candidate runs/<run>/dagger.pt --confirm-seed 4  # decided on other episodes
     python scripts/accumulate.py --preset cpu --promote models/lineage-3 --max-minutes 240  # budget
     python scripts/accumulate.py --preset cpu --rescore --settings ...  # the record under another protocol
+    python scripts/accumulate.py --preset cpu --stages dagger --physics-gap 10  # ... and through MuJoCo
 """
 
 from __future__ import annotations
@@ -46,6 +47,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cr-limit", type=_cr_limit, default=default.cr_limit,
                    help="collision rate [%%] above which each point costs a setting's SR a "
                         "point of the score ('none': the mean SR alone)")  # fmt: skip
+    p.add_argument("--physics-gap", type=float, default=default.physics_gap, metavar="POINTS",
+                   help="also play the physics settings through MuJoCo; every SR point one "
+                        "loses there beyond POINTS (the benchmark's 10) costs the score a "
+                        "point, spread over the settings (default: no MuJoCo)")  # fmt: skip
+    p.add_argument("--physics-episodes", type=int, default=default.physics_episodes,
+                   help="... episodes each (cluttered-easy, maze-easy)")  # fmt: skip
     p.add_argument("--commit", action="store_true", help="git-commit what ships")
     p.add_argument(
         "--stages",
@@ -103,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     protocol = Protocol(
         tuple(args.settings.split(",")), args.episodes, args.layouts, args.protocol_seed,
-        cr_limit=args.cr_limit,
+        cr_limit=args.cr_limit, physics_gap=args.physics_gap,
+        physics_episodes=args.physics_episodes,
     )  # fmt: skip
     if args.evaluate and not args.promote:
         p.error("--evaluate goes with --promote")

@@ -253,6 +253,55 @@ def test_the_score_is_the_mean_sr_less_the_collision_rate_above_the_limit():
     assert "cr_limit" not in Protocol(cr_limit=None).as_dict()  # as records before the field
 
 
+def test_the_physics_check_costs_the_points_lost_through_mujoco_beyond_its_gap():
+    metrics = {
+        "cluttered-easy": {"sr": 95.0, "cr": 5.0}, "maze-easy": {"sr": 90.0, "cr": 5.0},
+        "cluttered-easy@mujoco": {"sr": 80.0, "cr": 5.0},
+        "maze-easy@mujoco": {"sr": 85.0, "cr": 5.0},
+    }  # fmt: skip
+    p = Protocol(settings=("cluttered-easy", "maze-easy"), physics_gap=10.0)
+    assert p.physics_keys("maze-easy") == ("maze-easy@mujoco", "maze-easy")
+    assert p.physics_losses(metrics) == {"cluttered-easy": 15.0, "maze-easy": 5.0}
+    assert p.score(metrics) == pytest.approx((95.0 + 90.0 - 5.0) / 2)  # 5 points beyond the 10
+    assert Protocol(settings=p.settings).score(metrics) == pytest.approx(92.5)  # no check
+    other = dataclasses.replace(p, episodes=1000)  # the physics episodes differ from its own
+    assert other.physics_keys("maze-easy") == ("maze-easy@mujoco", "maze-easy@surrogate")
+    assert p.same_episodes(dataclasses.replace(p, physics_gap=5.0).as_dict())
+    assert not p.same_episodes(Protocol(settings=p.settings).as_dict())
+    assert "physics_settings" not in Protocol().as_dict()  # as records before the check
+
+
+def test_the_physics_check_plays_its_settings_through_mujoco_on_the_same_episodes(monkeypatch):
+    import guide.eval.report as report
+    import guide.workflows.accumulate as acc
+    import guide.workflows.evaluate as evaluate
+    from guide.workflows.accumulate import _evaluate
+
+    calls = []
+
+    def fake_benchmark(factory, env_cfg, settings, cfg, device, plots=None, samples=8,
+                       backend=None):  # fmt: skip
+        calls.append((tuple(settings), cfg.episodes, backend))
+        return {s: {"sr": 50.0 if backend == "mujoco" else 90.0, "cr": 0.0} for s in settings}
+
+    monkeypatch.setattr(report, "run_benchmark", fake_benchmark)
+    monkeypatch.setattr(evaluate, "controller_factory", lambda *a, **k: (None, None, "row"))
+    p = Protocol(settings=("cluttered-easy", "maze-hard"), episodes=200, physics_gap=10.0)
+    metrics = _evaluate("x.pt", p, "cpu")
+    assert calls == [(("cluttered-easy", "maze-hard"), 200, None),
+                     (("cluttered-easy", "maze-easy"), 200, "mujoco"),
+                     (("maze-easy",), 200, "surrogate")]  # fmt: skip
+    assert p.physics_losses(metrics) == {"cluttered-easy": 40.0, "maze-easy": 40.0}
+    assert p.score(metrics) == pytest.approx((90.0 + 90.0 - 60.0) / 2)
+
+    # a record of the same episodes without the check: only the check plays
+    calls.clear()
+    plain = dataclasses.replace(p, physics_gap=None)
+    record = {"protocol": plain.as_dict(), "metrics": {s: metrics[s] for s in p.settings}}
+    assert acc._shipped_metrics("x.pt", record, p, "cpu") == metrics
+    assert [c[2] for c in calls] == [None, "mujoco", "surrogate"] and calls[0][0] == ()
+
+
 def test_a_new_scoring_rule_rescores_the_record_without_evaluating(tmp_path, monkeypatch):
     """The same episodes under another ``cr_limit``: the record's metrics score the shipped
     model (a round compares with it, ``rescore`` moves the record), nothing is evaluated."""

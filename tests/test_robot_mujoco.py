@@ -263,3 +263,76 @@ def test_state_dict_resumes_exactly():
     second = _run(b, cmd)
     for x, y in zip(first, second):
         assert torch.equal(x.frames, y.frames) and torch.equal(x.base_pos_w, y.base_pos_w)
+
+
+def test_a_mixed_backend_steps_each_part_on_its_own_envs():
+    """Envs [0, 2) on one surrogate and [2, 3) on another step exactly as the two would alone
+    (the same keyed episodes, their own slices of the command)."""
+    from guide.envs.mixed_locomotion import MixedLocomotion
+    from guide.robot.surrogate import SurrogateLocomotion
+
+    keys = torch.tensor([11, 12, 13])
+    alone = [SurrogateLocomotion(None, 2, "cpu", 0), SurrogateLocomotion(None, 1, "cpu", 5)]
+    mixed = MixedLocomotion(
+        [SurrogateLocomotion(None, 2, "cpu", 0), SurrogateLocomotion(None, 1, "cpu", 5)]
+    )
+    pose = torch.tensor([[0.0, 0.0, 0.1], [1.0, 0.0, -0.2], [2.0, 1.0, 0.3]])
+    order = torch.tensor([2, 0, 1])  # reset in another order: each part gets its own rows
+    mixed.reset(order, pose[order], episode_keys=keys[order])
+    alone[0].reset(torch.arange(2), pose[:2], episode_keys=keys[:2])
+    alone[1].reset(torch.arange(1), pose[2:], episode_keys=keys[2:])
+    cmd = torch.tensor([[0.5, 0.0, 0.2], [0.2, 0.1, 0.0], [0.8, -0.1, -0.3]])
+    t = torch.zeros(3)
+    for _ in range(3):
+        got = mixed.step(cmd, t)
+        want = [alone[0].step(cmd[:2], t[:2]), alone[1].step(cmd[2:], t[2:])]
+        for f in ("frames", "base_pos_w", "lin_vel_b", "collided"):
+            assert torch.equal(getattr(got, f), torch.cat([getattr(w, f) for w in want])), f
+        t = t + 0.1
+    assert torch.equal(mixed.observe(t)[2], alone[1].observe(t[2:])[0])
+    with pytest.raises(ValueError, match="backends"):
+        mixed.load_state_dict({"parts": []})
+
+
+def test_a_mixed_env_runs_surrogate_and_mujoco_side_by_side_and_resumes_exactly():
+    from guide.envs import make_env
+    from guide.envs.mixed_locomotion import MixedLocomotion
+    from guide.robot.surrogate import SurrogateLocomotion
+
+    env = make_env("smoke", num_envs=3, seed=0, locomotion_backend="mixed",
+                   mixed_mujoco_share=0.34)  # fmt: skip
+    assert isinstance(env.locomotion, MixedLocomotion)
+    first, second = env.locomotion.parts
+    assert isinstance(first, SurrogateLocomotion) and first.num_envs == 2
+    assert isinstance(second, MujocoLocomotion) and second.num_envs == 1
+    env.state.tile[2] = 1 - env.state.tile[2]  # the env writes tiles in place ...
+    assert int(second.collision.env_tile[0]) == int(env.state.tile[2])  # ... its parts see it
+    env.reset()
+    act = torch.tensor([[0.4, 0.0, 0.2], [0.3, 0.1, -0.2], [0.5, 0.0, 0.0]])
+    for _ in range(3):
+        obs = env.step(act)[0]
+    assert torch.isfinite(obs["prop_high"]).all()
+    buf = io.BytesIO()
+    torch.save(env.state_dict(), buf)
+    buf.seek(0)
+    other = make_env("smoke", num_envs=3, seed=0, locomotion_backend="mixed",
+                     mixed_mujoco_share=0.34)  # fmt: skip
+    other.load_state_dict(torch.load(buf, weights_only=True))
+    for _ in range(2):
+        oa, ob = env.step(act)[0], other.step(act)[0]
+        for key in oa:
+            assert torch.equal(oa[key], ob[key]), key
+    with pytest.raises(ConfigError, match="mixed_mujoco_share"):
+        make_env("smoke", num_envs=3, locomotion_backend="mixed", mixed_mujoco_share=1.0)
+
+
+def test_a_policy_trained_on_mixed_backends_runs_on_the_surrogate_unless_told():
+    import dataclasses
+
+    from guide.config.rl import get_train_config
+    from guide.workflows.factory import policy_env_config
+
+    cfg = get_train_config("smoke")
+    mixed = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, locomotion_backend="mixed"))
+    assert policy_env_config(mixed).locomotion_backend == "surrogate"
+    assert policy_env_config(cfg) is cfg.env

@@ -83,10 +83,10 @@ def rollout(args: Args) -> dict:
     state = None
     env_cfg = args.preset
     if args.policy == "checkpoint":
-        from guide.workflows.factory import load_policy
+        from guide.workflows.factory import load_policy, policy_env_config
 
         policy, train_cfg = load_policy(args.checkpoint, args.device)
-        env_cfg = train_cfg.env  # the env the policy was trained in (same observations)
+        env_cfg = policy_env_config(train_cfg)  # the env it was trained in (same observations)
     env = make_env(env_cfg, num_envs=1, seed=args.seed, device=args.device, episodes=episodes)
     obs = env.observations()
     if policy is not None:

@@ -201,7 +201,12 @@ class EnvConfig:
     """The surrogate locomotion controller (sub-step, sub-steps per policy step, noise)."""
     locomotion_backend: str = "surrogate"
     """``"surrogate"`` (batched torch model, training) or ``"mujoco"`` (Lite3 rigid-body physics,
-    sim-to-sim evaluation); both implement ``guide.robot.backend.LocomotionBackend``."""
+    sim-to-sim evaluation); both implement ``guide.robot.backend.LocomotionBackend``.
+    ``"mixed"``: both side by side in one env (``mixed_mujoco_share`` of the envs on MuJoCo,
+    ``guide.envs.mixed_locomotion``), for training; evaluation then defaults to the surrogate."""
+    mixed_mujoco_share: float = 0.5
+    """With ``locomotion_backend = "mixed"``: the share of the envs on MuJoCo (the last ones;
+    at least one env on each backend)."""
     mujoco: MujocoConfig = dataclasses.field(default_factory=MujocoConfig)
     """The MuJoCo backend's physics and controller settings (used when selected)."""
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
@@ -290,10 +295,14 @@ class EnvConfig:
             raise ConfigError(
                 f"EnvConfig.invalid_action must be 'raise' or 'zero', got {self.invalid_action!r}"
             )
-        if self.locomotion_backend not in ("surrogate", "mujoco"):
+        if self.locomotion_backend not in ("surrogate", "mujoco", "mixed"):
             raise ConfigError(
-                "EnvConfig.locomotion_backend must be 'surrogate' or 'mujoco', got "
+                "EnvConfig.locomotion_backend must be 'surrogate', 'mujoco' or 'mixed', got "
                 f"{self.locomotion_backend!r}"
+            )
+        if not 0.0 < self.mixed_mujoco_share < 1.0:
+            raise ConfigError(
+                f"EnvConfig.mixed_mujoco_share must be in (0, 1), got {self.mixed_mujoco_share!r}"
             )
         if self.depth_backend not in ("auto", "extrusion", "warp", "torch"):
             raise ConfigError(

@@ -63,7 +63,6 @@ def build_parts(
     Raises:
         ValueError: the locomotion backend's step does not match ``cfg``.
     """
-    from guide.robot.surrogate import SurrogateLocomotion
     from guide.sensors.backends import make_depth_noise, make_renderer
 
     n, dev = int(tile.shape[0]), tile.device
@@ -76,12 +75,7 @@ def build_parts(
     else:
         goals = GoalFields.for_goals(world.layouts, schedule.tile_of, schedule.goals_xy(), **fields)
     collision = CollisionMap.from_world(world, tile)
-    if cfg.locomotion_backend == "mujoco":
-        from guide.robot.mujoco_backend import MujocoLocomotion
-
-        locomotion = MujocoLocomotion(cfg.mujoco, n, dev, seed, collision, world=world)
-    else:
-        locomotion = SurrogateLocomotion(cfg.locomotion, n, dev, seed, collision)
+    locomotion = _locomotion(cfg, world, tile, seed, collision)
     loco_dt = locomotion.dt * locomotion.substeps
     if abs(loco_dt - cfg.step_dt) > 1e-9 or locomotion.substeps != cfg.prop_high_frames:
         raise ValueError(
@@ -105,3 +99,31 @@ def build_parts(
         terms=EpisodeTerms(cfg, world, goals, dev, idle_envs=schedule is not None),
         observer=ObservationBuilder(cfg, world),
     )
+
+
+def _locomotion(
+    cfg: EnvConfig, world: Any, tile: torch.Tensor, seed: int, collision: CollisionMap
+) -> Any:
+    """The ``LocomotionBackend`` of ``cfg.locomotion_backend`` on the envs of ``tile (N,)``;
+    ``"mixed"``: the surrogate on the first envs and MuJoCo on the last ``mixed_mujoco_share``,
+    each on its own collision view (a slice of ``tile``, written in place by the env)."""
+    from guide.robot.surrogate import SurrogateLocomotion
+
+    n, dev = int(tile.shape[0]), tile.device
+
+    def mujoco(k: int, view: CollisionMap) -> Any:
+        from guide.robot.mujoco_backend import MujocoLocomotion
+
+        return MujocoLocomotion(cfg.mujoco, k, dev, seed, view, world=world)
+
+    if cfg.locomotion_backend == "mujoco":
+        return mujoco(n, collision)
+    if cfg.locomotion_backend == "surrogate":
+        return SurrogateLocomotion(cfg.locomotion, n, dev, seed, collision)
+    from guide.envs.mixed_locomotion import MixedLocomotion
+
+    if n < 2:
+        raise ValueError(f"the mixed locomotion backend needs at least 2 envs, got {n}")
+    k = min(max(int(round(n * cfg.mixed_mujoco_share)), 1), n - 1)
+    first = SurrogateLocomotion(cfg.locomotion, n - k, dev, seed, collision.view(0, n - k))
+    return MixedLocomotion([first, mujoco(k, collision.view(n - k, n))])

@@ -7,6 +7,7 @@ occupied (every tile has a border wall, so nothing legal is ever out there).
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -87,6 +88,15 @@ class CollisionMap:
     @property
     def num_envs(self) -> int:
         return int(self._env_tile.shape[0])
+
+    def view(self, start: int, stop: int) -> CollisionMap:
+        """The same map for envs ``[start, stop)`` only: its ``env_tile`` is a view of this
+        one's (in-place writes to either show in both); grids and fields are shared."""
+        if not 0 <= start < stop <= self.num_envs:
+            raise ValueError(f"envs [{start}, {stop}) are not within [0, {self.num_envs})")
+        part = copy.copy(self)
+        part._env_tile = self._env_tile[start:stop]
+        return part
 
     def _clearance_field(self) -> torch.Tensor:
         """``(T, H, W)`` lower bound of the distance from any point of a cell to the nearest

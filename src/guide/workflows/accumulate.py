@@ -80,30 +80,67 @@ class Protocol:
     cr_limit: float | None = 15.0
     """Collision rate [%] above which every point of a setting's CR costs its SR a point (the
     benchmark's CR target); None: the score is the mean SR alone (records before 2026-12-24)."""
+    physics_gap: float | None = None
+    """SR points [%] that a ``physics_settings`` setting may lose through MuJoCo against the
+    surrogate on the same episodes (the benchmark's 10); every point beyond costs the score a
+    point, spread over the settings as a CR excess is. None: nothing runs through MuJoCo
+    (records before 2026-12-25)."""
+    physics_settings: tuple[str, ...] = ("cluttered-easy", "maze-easy")
+    """The settings played through MuJoCo as well (the benchmark's physics check)."""
+    physics_episodes: int = 200
+    """... episodes each, over ``layouts`` layouts of ``seed`` (the surrogate's of the same
+    episodes are the protocol's own where the counts agree, else evaluated beside them)."""
+
+    #: Scoring-only fields: two protocols that differ only in them play the same episodes.
+    _SCORING = ("cr_limit", "physics_gap")
 
     def as_dict(self) -> dict[str, Any]:
         d = {**dataclasses.asdict(self), "settings": list(self.settings)}
+        d["physics_settings"] = list(self.physics_settings)
         if self.timeout_s == Protocol.timeout_s:  # records written before the field match
             del d["timeout_s"]
         if self.cr_limit is None:
             del d["cr_limit"]
+        if self.physics_gap is None:
+            for k in ("physics_gap", "physics_settings", "physics_episodes"):
+                del d[k]
         return d
 
+    def physics_keys(self, setting: str) -> tuple[str, str]:
+        """The metrics keys of ``setting`` through MuJoCo and of the surrogate on the same
+        episodes: ``<setting>@mujoco`` and the setting's own or ``<setting>@surrogate``."""
+        same = self.physics_episodes == self.episodes and setting in self.settings
+        return f"{setting}@mujoco", setting if same else f"{setting}@surrogate"
+
+    def physics_losses(self, metrics: Mapping[str, Mapping[str, Any]]) -> dict[str, float]:
+        """SR points [%] each physics setting loses through MuJoCo (empty without physics)."""
+        if self.physics_gap is None:
+            return {}
+        out = {}
+        for s in self.physics_settings:
+            mujoco, surrogate = self.physics_keys(s)
+            out[s] = float(metrics[surrogate]["sr"]) - float(metrics[mujoco]["sr"])
+        return out
+
     def score(self, metrics: Mapping[str, Mapping[str, Any]]) -> float:
-        """The mean over ``metrics``' settings of SR [%] less the CR above ``cr_limit``."""
+        """The mean over ``metrics``' settings (keys without ``@``) of SR [%] less the CR above
+        ``cr_limit``, less the physics losses above ``physics_gap`` over as many settings."""
         def one(m: Mapping[str, Any]) -> float:
             excess = 0.0 if self.cr_limit is None else max(0.0, m["cr"] - self.cr_limit)
             return m["sr"] - excess
 
-        return float(sum(one(m) for m in metrics.values()) / max(len(metrics), 1))
+        own = [one(m) for k, m in metrics.items() if "@" not in k]
+        gap = self.physics_gap or 0.0
+        beyond = sum(max(0.0, loss - gap) for loss in self.physics_losses(metrics).values())
+        return float((sum(own) - beyond) / max(len(own), 1))
 
     def same_episodes(self, record_protocol: Mapping[str, Any] | None) -> bool:
         """Whether a record scored under ``record_protocol`` ran these very episodes (its
         metrics then score under this protocol without evaluating again)."""
         if record_protocol is None:
             return False
-        mine = {k: v for k, v in self.as_dict().items() if k != "cr_limit"}
-        return mine == {k: v for k, v in record_protocol.items() if k != "cr_limit"}
+        mine = {k: v for k, v in self.as_dict().items() if k not in self._SCORING}
+        return mine == {k: v for k, v in record_protocol.items() if k not in self._SCORING}
 
 
 @dataclasses.dataclass
@@ -127,7 +164,15 @@ class RoundResult:
     ``replaced_score``), the one that decided."""
 
 
-def _evaluate(path: Path, protocol: Protocol, device: str, plots: Path | None = None) -> dict:
+def _evaluate(
+    path: Path,
+    protocol: Protocol,
+    device: str,
+    plots: Path | None = None,
+    known: Mapping[str, Mapping[str, Any]] | None = None,
+) -> dict:
+    """``path``'s metrics under ``protocol`` (the physics check's included), those of
+    ``known`` (the same checkpoint on the same episodes) taken as they are."""
     from guide.config.eval import EvalConfig
     from guide.eval.report import run_benchmark
     from guide.workflows.evaluate import controller_factory
@@ -141,8 +186,21 @@ def _evaluate(path: Path, protocol: Protocol, device: str, plots: Path | None = 
         timeout_s=protocol.timeout_s,
     )
     factory, env_cfg, _ = controller_factory(str(path), None, device, True, protocol.seed)
+    metrics = {k: dict(v) for k, v in (known or {}).items()}
     with torch.no_grad():
-        return run_benchmark(factory, env_cfg, protocol.settings, cfg, device, plots, samples=6)
+        todo = [s for s in protocol.settings if s not in metrics]
+        metrics.update(run_benchmark(factory, env_cfg, todo, cfg, device, plots, samples=6))
+        if protocol.physics_gap is None:
+            return metrics
+        n = protocol.physics_episodes
+        cfg = dataclasses.replace(cfg, episodes=n, num_envs=min(n, 128))
+        for backend in ("mujoco", "surrogate"):
+            keys = {s: protocol.physics_keys(s)[backend == "surrogate"]
+                    for s in protocol.physics_settings}  # fmt: skip
+            todo = [s for s, k in keys.items() if k not in metrics]
+            done = run_benchmark(factory, env_cfg, todo, cfg, device, backend=backend)
+            metrics.update({keys[s]: m for s, m in done.items()})
+    return metrics
 
 
 def _score_text(score: float | None) -> str:
@@ -325,6 +383,10 @@ def _shipped_metrics(
     are of the same episodes, else evaluated (``plots``: where the evaluation draws)."""
     if protocol.same_episodes(record.get("protocol")) and record.get("metrics"):
         return dict(record["metrics"])
+    plain = dataclasses.replace(protocol, physics_gap=None)
+    if protocol.physics_gap is not None and plain.same_episodes(record.get("protocol")):
+        # the record played these episodes on the surrogate: only the physics check is new
+        return _evaluate(shipped_pt, protocol, device, known=record.get("metrics"))
     return _evaluate(shipped_pt, protocol, device, plots)
 
 

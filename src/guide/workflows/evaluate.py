@@ -36,7 +36,7 @@ def controller_factory(
         from guide.config.env import get_env_config
 
         return baseline_factory(baseline), get_env_config("default"), BASELINE_ROWS[baseline]
-    from guide.workflows.factory import load_policy
+    from guide.workflows.factory import load_policy, policy_env_config
 
     driver = baseline_factory(drive) if drive is not None else None
     model, train_cfg = load_policy(checkpoint, device)
@@ -50,4 +50,4 @@ def controller_factory(
         return policy if driver is None else DrivenEstimator(policy, driver(env))
 
     row = f"GUIDE ({train_cfg.variant})"
-    return factory, train_cfg.env, row if drive is None else f"{row} estimator, {drive} driving"
+    return factory, policy_env_config(train_cfg), row if drive is None else f"{row} estimator, {drive} driving"

@@ -8,6 +8,7 @@ format). ``guide.rl`` itself sees only the env protocol and the network API.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import logging
 import os
@@ -29,6 +30,7 @@ __all__ = [
     "config_from_dict",
     "default_run_dir",
     "load_policy",
+    "policy_env_config",
     "make_runner",
 ]
 
@@ -113,6 +115,15 @@ def make_runner(
         config_dict=to_dict(cfg),
         dist_ctx=ctx,
     )
+
+
+def policy_env_config(cfg: TrainConfig) -> Any:
+    """The env a trained policy runs in (evaluation, play): the one it was trained in, with
+    a ``"mixed"`` locomotion backend (a training device) resolved to the benchmark's
+    surrogate; ``guide eval --backend`` picks another."""
+    if cfg.env.locomotion_backend != "mixed":
+        return cfg.env
+    return dataclasses.replace(cfg.env, locomotion_backend="surrogate")
 
 
 def load_policy(
