@@ -13,7 +13,7 @@ and ship (optionally commit) the result only when it scores higher. See guide.wo
     python scripts/accumulate.py --preset cpu --candidate runs/<run>/dagger.pt --confirm-seed 4  # decided on other episodes
     python scripts/accumulate.py --preset cpu --promote models/lineage-3 --max-minutes 240  # budget
     python scripts/accumulate.py --preset cpu --rescore --settings ...  # the record under another protocol
-    python scripts/accumulate.py --preset cpu --stages dagger --physics-gap 10  # ... and through MuJoCo
+    python scripts/accumulate.py --preset cpu --stages dagger --physics-gap none  # surrogate only
 """
 
 from __future__ import annotations
@@ -25,7 +25,14 @@ import signal
 import sys
 
 from guide.config.base import parse_overrides
-from guide.workflows.accumulate import Protocol, RoundResult, accumulate, promote, rescore
+from guide.workflows.accumulate import (
+    SHIPPING_PROTOCOL,
+    Protocol,
+    RoundResult,
+    accumulate,
+    promote,
+    rescore,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,19 +45,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default="runs", help="parent folder of the run directory")
     p.add_argument("--seed", type=int, default=0)
-    default = Protocol()
+    default = SHIPPING_PROTOCOL
     p.add_argument("--settings", default=",".join(default.settings), help="scoring protocol")
     p.add_argument("--episodes", type=int, default=default.episodes, help="... per setting")
     p.add_argument("--layouts", type=int, default=default.layouts, help="... per setting")
     p.add_argument("--protocol-seed", type=int, default=default.seed,
                    help="... and the seed of its episodes")  # fmt: skip
-    p.add_argument("--cr-limit", type=_cr_limit, default=default.cr_limit,
+    p.add_argument("--cr-limit", type=_optional_float, default=default.cr_limit,
                    help="collision rate [%%] above which each point costs a setting's SR a "
                         "point of the score ('none': the mean SR alone)")  # fmt: skip
-    p.add_argument("--physics-gap", type=float, default=default.physics_gap, metavar="POINTS",
-                   help="also play the physics settings through MuJoCo; every SR point one "
-                        "loses there beyond POINTS (the benchmark's 10) costs the score a "
-                        "point, spread over the settings (default: no MuJoCo)")  # fmt: skip
+    p.add_argument("--physics-gap", type=_optional_float, default=default.physics_gap,
+                   metavar="POINTS",
+                   help="the physics settings also play through MuJoCo; every SR point one "
+                        "loses there beyond POINTS costs the score a point, spread over the "
+                        "settings (default %(default)s, half the benchmark's 10; 'none': no "
+                        "MuJoCo)")  # fmt: skip
     p.add_argument("--physics-episodes", type=int, default=default.physics_episodes,
                    help="... episodes each (cluttered-easy, maze-easy)")  # fmt: skip
     p.add_argument("--commit", action="store_true", help="git-commit what ships")
@@ -151,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     return _report(res)
 
 
-def _cr_limit(text: str) -> float | None:
+def _optional_float(text: str) -> float | None:
     return None if text.lower() == "none" else float(text)
 
 
@@ -165,7 +174,7 @@ def _report(res: RoundResult, verdict: str | None = None) -> int:
         print(f"  decided under {c['protocol']}: {c['score']:.2f} against the shipped "
               f"{c['replaced_score']:.2f}")  # fmt: skip
     for setting, m in res.metrics.items():
-        keys = ("sr", "cr", "at_s", "mte_target_m")
+        keys = ("sr", "cr", "at_s", "mte_target_m", "mte_velocity_mps")
         figures = (f"{k} {m[k]:.3g}" for k in keys if m.get(k) is not None)
         print(f"  {setting}: {', '.join(figures)}")
     for f in res.files:

@@ -237,12 +237,16 @@ def test_a_round_counts_against_its_lineage_budget(tmp_path, monkeypatch):
         accumulate("smoke", minutes=5.0, overrides=more, max_minutes=15.0, **kw)
 
 
-def test_the_default_protocol_matches_the_shipped_record():
-    """A field added to the protocol at its default leaves earlier records comparable."""
+def test_the_shipping_protocol_matches_the_shipped_record():
+    """A field added to the protocol at its default leaves earlier records comparable, and
+    the shipped record holds the protocol rounds are shipped under."""
     from pathlib import Path
 
+    from guide.workflows.accumulate import SHIPPING_PROTOCOL
+
     record = Path(__file__).resolve().parents[1] / "models" / "cpu-full.json"
-    assert Protocol().as_dict() == json.loads(record.read_text())["protocol"]
+    assert SHIPPING_PROTOCOL.as_dict() == json.loads(record.read_text())["protocol"]
+    assert dataclasses.replace(SHIPPING_PROTOCOL, physics_gap=None).as_dict() == Protocol().as_dict()
     assert Protocol(timeout_s=5.0).as_dict()["timeout_s"] == 5.0
 
 

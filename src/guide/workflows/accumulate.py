@@ -6,7 +6,8 @@
   weights; ``guide eval --checkpoint`` and ``guide export`` read it);
 - ``<name>.json``: its record. This holds the evaluation protocol and the metrics per setting,
   and the score (:meth:`Protocol.score`: the mean SR over the protocol's settings, less the
-  collision rate above the benchmark's 15 %). It also holds the lineage
+  collision rate above the benchmark's 15 % and, with :attr:`Protocol.physics_gap`, the SR
+  lost through MuJoCo beyond that gap). It also holds the lineage
   (every run that improved it: iterations, samples, minutes, git hash, score, seed and, for a
   round trained here, its config overrides) and the accumulated training curve;
 - ``<name>-curve.png``, ``<name>-eval.md`` and ``<name>-<setting>_trajectories.png``: its
@@ -84,7 +85,7 @@ class Protocol:
     """SR points [%] that a ``physics_settings`` setting may lose through MuJoCo against the
     surrogate on the same episodes (the benchmark's 10); every point beyond costs the score a
     point, spread over the settings as a CR excess is. None: nothing runs through MuJoCo
-    (records before 2026-12-25)."""
+    (as in records before the check)."""
     physics_settings: tuple[str, ...] = ("cluttered-easy", "maze-easy")
     """The settings played through MuJoCo as well (the benchmark's physics check)."""
     physics_episodes: int = 200
@@ -141,6 +142,14 @@ class Protocol:
             return False
         mine = {k: v for k, v in self.as_dict().items() if k not in self._SCORING}
         return mine == {k: v for k, v in record_protocol.items() if k not in self._SCORING}
+
+
+SHIPPING_PROTOCOL = Protocol(physics_gap=5.0)
+"""The protocol rounds ship under (``scripts/accumulate.py``'s defaults, since 2026-12-24): the
+four settings and, through MuJoCo, the two easy ones, with half the benchmark's 10 points of
+gap allowed: a gap measured on 200 episodes per backend carries about 3 points of standard
+deviation (binomial, at SR 85-95 %), so a model measured at 10 would pass on other episodes
+about half the time, one at 5 about 19 times in 20 (``docs/training.md``, *Through physics*)."""
 
 
 @dataclasses.dataclass
