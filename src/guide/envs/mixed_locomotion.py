@@ -73,7 +73,7 @@ class MixedLocomotion:
         ]
         return LocomotionStep(
             **{
-                f.name: torch.cat([getattr(s, f.name).to(self.device) for s in steps])
+                f.name: torch.cat([getattr(s, f.name) for s in steps])
                 for f in dataclasses.fields(LocomotionStep)
             }
         )
@@ -82,7 +82,7 @@ class MixedLocomotion:
         """``(N, 46)`` proprio frames of every part, in env order."""
         return torch.cat(
             [
-                part.observe(t_ep[a:b]).to(self.device)
+                part.observe(t_ep[a:b])
                 for part, (a, b) in zip(self._parts, self._bounds, strict=True)
             ]
         )

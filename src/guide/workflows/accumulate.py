@@ -199,16 +199,15 @@ def _evaluate(
     with torch.no_grad():
         todo = [s for s in protocol.settings if s not in metrics]
         metrics.update(run_benchmark(factory, env_cfg, todo, cfg, device, plots, samples=6))
-        if protocol.physics_gap is None:
-            return metrics
-        n = protocol.physics_episodes
-        cfg = dataclasses.replace(cfg, episodes=n, num_envs=min(n, 128))
-        for backend in ("mujoco", "surrogate"):
-            keys = {s: protocol.physics_keys(s)[backend == "surrogate"]
-                    for s in protocol.physics_settings}  # fmt: skip
-            todo = [s for s, k in keys.items() if k not in metrics]
-            done = run_benchmark(factory, env_cfg, todo, cfg, device, backend=backend)
-            metrics.update({keys[s]: m for s, m in done.items()})
+        if protocol.physics_gap is not None:
+            n = protocol.physics_episodes
+            cfg = dataclasses.replace(cfg, episodes=n, num_envs=min(n, 128))
+            keys = {s: protocol.physics_keys(s) for s in protocol.physics_settings}
+            # (mujoco key, surrogate key) per setting: each backend plays what is missing
+            for i, backend in enumerate(("mujoco", "surrogate")):
+                todo = [s for s, k in keys.items() if k[i] not in metrics]
+                done = run_benchmark(factory, env_cfg, todo, cfg, device, backend=backend)
+                metrics.update({keys[s][i]: m for s, m in done.items()})
     return metrics
 
 
