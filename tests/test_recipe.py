@@ -53,6 +53,14 @@ def _estimator_two_envs(cfg, seed=0, run_dir=None):
     return _estimator_on(("surrogate", "surrogate"), cfg, run_dir)
 
 
+POLICY_HEAD = dataclasses.replace(EST, driver="policy", fit="velocity-head", num_epochs=2)
+
+
+def _estimator_policy_head(cfg, seed=0, run_dir=None):
+    """The estimator stage refitting the velocity head on the policy's own rollouts."""
+    return _estimator(dataclasses.replace(cfg, estimator=POLICY_HEAD), seed, run_dir)
+
+
 def _dagger(cfg, seed=0, run_dir=None):
     env = make_env(cfg.env, num_envs=cfg.runner.num_envs, seed=seed)
     model = _model(cfg, env)
@@ -122,8 +130,8 @@ def _dagger_averaged(cfg, seed=0, run_dir=None):
 
 @pytest.mark.parametrize(
     "make",
-    [_estimator, _estimator_two_envs, _dagger, _dagger_averaged],
-    ids=["estimator", "two-envs", "dagger", "dagger-averaged"],
+    [_estimator, _estimator_two_envs, _estimator_policy_head, _dagger, _dagger_averaged],
+    ids=["estimator", "two-envs", "policy-velocity-head", "dagger", "dagger-averaged"],
 )
 def test_resume_inside_a_stage_is_exact(tmp_path, make):
     """(With two estimator envs the second's episode draws must continue too.)"""
@@ -215,6 +223,47 @@ def test_several_estimator_backends_need_restart_and_known_names():
     with pytest.raises(ConfigError, match="unknown backend"):
         EstimatorConfig(backends=("physx",))
     assert EstimatorConfig(backends="mujoco").backends == ("mujoco",)
+
+
+def test_a_policy_driven_estimator_env_renders_depth_and_the_driver_is_the_policy():
+    cfg = _cfg(estimator=POLICY_HEAD)
+    assert stage_env_config(cfg, "estimator").render_depth
+    tr = _estimator(cfg)
+    env, driver = tr.envs[0], tr.drivers[0]
+    obs = env.reset()
+    assert obs["depth"].any()
+    done = torch.ones(env.num_envs, dtype=torch.bool)
+    with torch.no_grad():
+        expected = tr.model.act(obs, tr.model.initial_state(env.num_envs, "cpu"), True)
+        action, anchors, z_p = driver.step(obs, done)
+    assert torch.equal(action, expected.mean) and torch.equal(z_p, expected.state["h_prop"])
+    assert torch.equal(anchors["vel"], expected.anchors["vel"])
+
+
+def test_a_velocity_head_fit_moves_only_that_head_and_fits_its_batch():
+    tr = _estimator(_cfg(estimator=dataclasses.replace(POLICY_HEAD, learning_rate=3e-3)))
+    before = {n: p.detach().clone() for n, p in tr.model.named_parameters()}
+    seq, done_prev, h0, stats = tr.collect()
+    n_steps = EST.num_steps * EST.num_envs
+    assert seq["z_p"].shape[:2] == seq["vel_b"].shape[:2] == (EST.num_steps, EST.num_envs)
+    with torch.no_grad():  # the recorded z_p is what the velocity head read at those steps
+        err = (tr.model.anchor_heads["vel"](seq["z_p"]) - seq["vel_b"]).norm(dim=-1)
+    assert float(err.mean()) == pytest.approx(stats["anchor/vel_error"], rel=1e-5)
+    losses = [tr._fit_velocity_head(seq, done_prev, h0) for _ in range(30)]
+    first, last = (sums["loss/vel"] / count for sums, count in (losses[0], losses[-1]))
+    assert losses[0][1] == POLICY_HEAD.num_epochs * min(POLICY_HEAD.num_mini_batches, n_steps)
+    assert last < 0.5 * first
+    changed = {n for n, p in tr.model.named_parameters() if not torch.equal(before[n], p)}
+    assert changed and all(n.startswith("anchor_heads.vel.") for n in changed)
+
+
+def test_estimator_driver_and_fit_are_checked():
+    with pytest.raises(ConfigError, match="driver"):
+        EstimatorConfig(driver="teacher")
+    with pytest.raises(ConfigError, match="fit"):
+        EstimatorConfig(fit="heads")
+    with pytest.raises(ConfigError, match="restart"):
+        EstimatorConfig(driver="policy", restart=False)
 
 
 class _RecordingTeacher:

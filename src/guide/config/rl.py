@@ -156,7 +156,9 @@ class RunnerConfig:
 class EstimatorConfig:
     """Stage ``estimator``: supervised pretraining of the spatial-anchor estimator (proprio
     encoder, its GRU, the three heads) on rollouts of a randomized scripted driver
-    (``guide.envs.teachers.ExcitationDriver``); no depth, no actor, no critic."""
+    (``guide.envs.teachers.ExcitationDriver``); no depth, no actor, no critic. Or, with
+    ``driver="policy"`` and ``fit="velocity-head"``, the velocity head alone refitted on the
+    policy's own rollouts."""
 
     iterations: int = 200
     """Chunks to collect and train on (stop early with ``max_time_s``)."""
@@ -189,6 +191,17 @@ class EstimatorConfig:
     every collection runs on each and the mini-batches mix them, so the estimator learns the
     proprioception of each (the MuJoCo backend's legs slip and its base bobs as physics makes
     it; the surrogate's do not) without forgetting the other. Several need ``restart``."""
+    driver: str = "excitation"
+    """Who moves the robot: ``"excitation"`` (``guide.envs.teachers.ExcitationDriver``, no
+    depth rendered) or ``"policy"`` (the model's own actor, deterministic as in the benchmark,
+    the env rendering depth): the states the policy itself reaches, where its estimate is
+    read. ``"policy"`` needs ``restart``."""
+    fit: str = "estimator"
+    """What the stage fits: ``"estimator"`` (encoder, GRU and heads, every sequence replayed
+    from its start) or ``"velocity-head"`` (the velocity head alone, on the proprio GRU's
+    outputs recorded in the collection, shuffled over steps and envs; ``num_mini_batches``
+    then splits samples, not sequences): recalibrates the velocity estimate to a backend
+    without moving what the actor reads from the GRU."""
     height_amplitude_scale: tuple[float, float] = (1.0, 1.0)
     """The stage's surrogate envs draw the base's height bob per episode with this amplitude
     factor and ... (``LocomotionConfig.height_amplitude_scale``; the other stages and the
@@ -212,6 +225,16 @@ class EstimatorConfig:
                               "choose from 'surrogate', 'mujoco'")  # fmt: skip
         if len(self.backends) > 1 and not self.restart:
             raise ConfigError("estimator.backends with several backends needs estimator.restart")
+        if self.driver not in ("excitation", "policy"):
+            raise ConfigError(
+                f"estimator.driver must be 'excitation' or 'policy'; got {self.driver!r}"
+            )
+        if self.fit not in ("estimator", "velocity-head"):
+            raise ConfigError(
+                f"estimator.fit must be 'estimator' or 'velocity-head'; got {self.fit!r}"
+            )
+        if self.driver == "policy" and not self.restart:
+            raise ConfigError("estimator.driver='policy' needs estimator.restart")
         scale = tuple(self.height_amplitude_scale)
         if len(scale) != 2 or not 0 <= scale[0] <= scale[1] or self.height_phase_jitter < 0:
             raise ConfigError("estimator.height_amplitude_scale must be (low, high) with "

@@ -10,6 +10,12 @@ steps (60 s: one evaluation-length window, in which an episode ends 2 s after su
 next starts) and fits the proprio encoder, its GRU and the three heads on those sequences,
 each replayed from its episode start (backpropagation through the whole episode). Only those
 modules are updated.
+
+Two options serve a later round on a trained policy: ``driver="policy"`` lets the model's own
+actor drive (:class:`PolicyDriver`, depth rendered), so the data are the states the policy
+reaches; ``fit="velocity-head"`` refits the velocity head alone on the proprio GRU outputs
+recorded during the collection (the rest of the network untouched, so the actor reads the same
+GRU state, and the fit needs no replay).
 """
 
 from __future__ import annotations
@@ -67,6 +73,30 @@ def anchor_errors(anchors: Mapping[str, torch.Tensor], obs: Mapping[str, torch.T
     return out
 
 
+class PolicyDriver:
+    """The model's own actor drives its env, deterministically (the benchmark's actions).
+
+    :meth:`step` returns the action and what the estimator saw on the way: the anchors and the
+    proprio GRU's output ``z_p (N, Hp)`` (the anchor heads' input). The recurrent state lives
+    here; :meth:`restart` clears it for envs that all start a new episode.
+    """
+
+    def __init__(self, model: nn.Module, num_envs: int, device: torch.device) -> None:
+        self.model, self.num_envs, self.device = model, int(num_envs), device
+        self.restart()
+
+    def restart(self) -> None:
+        self.state = self.model.initial_state(self.num_envs, self.device)
+
+    def step(self, obs: Mapping[str, torch.Tensor], done_prev: torch.Tensor):
+        """``(action (N, 3), anchors {k: (N, 3)}, z_p (N, Hp))`` at ``obs``; ``done_prev
+        (N,)`` marks the envs whose episode (re)started with this observation."""
+        self.state = self.model.reset_state(self.state, done_prev)
+        out = self.model.act(obs, self.state, deterministic=True)
+        self.state = out.state
+        return out.mean, out.anchors, out.state["h_prop"]
+
+
 class EstimatorTrainer(StageTrainer):
     """Fit the estimator on chunks of driven rollouts (see the module docstring).
 
@@ -103,12 +133,20 @@ class EstimatorTrainer(StageTrainer):
         if len(self.envs) > 1 and not cfg.restart:
             raise ValueError("several estimator envs need cfg.restart")
         self.cfg = cfg
-        self.params = estimator_parameters(model)
+        self.head_only = cfg.fit == "velocity-head"
+        if self.head_only and "vel" not in model.anchor_names:
+            raise ValueError(f"estimator.fit='velocity-head': variant {model.variant!r} has none")
+        self.params = (list(model.anchor_heads["vel"].parameters()) if self.head_only
+                       else estimator_parameters(model))  # fmt: skip
         self.optimizer = torch.optim.Adam(self.params, lr=cfg.learning_rate)
         self.batch_gen = torch.Generator().manual_seed(self.seed * 1000 + 41)
         self.drive_gen = torch.Generator(device=self.device).manual_seed(self.seed * 1000 + 43)
         self.generators = {"minibatch": self.batch_gen, "driver": self.drive_gen}
-        self.drivers = [ExcitationDriver(e, self.drive_gen) for e in self.envs]
+        if cfg.driver == "policy":
+            self.drivers = [PolicyDriver(model, e.num_envs, self.device) for e in self.envs]
+        else:
+            self.drivers = [ExcitationDriver(e, self.drive_gen) for e in self.envs]
+        self.keys = ESTIMATOR_KEYS + (("z_p",) if self.head_only else ())
         self.obs = env.reset()
         n = env.num_envs
         self.h = model.estimator_state(n, self.device)
@@ -117,7 +155,9 @@ class EstimatorTrainer(StageTrainer):
     _DRIVER_STATE = ("mode", "left", "scale", "twist")
 
     def carried_state(self) -> dict[str, Any]:
-        drivers = [{k: getattr(d, k) for k in self._DRIVER_STATE} for d in self.drivers]
+        # a policy driver carries nothing: it restarts with every collection (cfg.restart)
+        names = self._DRIVER_STATE if self.cfg.driver == "excitation" else ()
+        drivers = [{k: getattr(d, k) for k in names} for d in self.drivers]
         carried = {"obs": self.obs, "h": self.h, "last_done": self.last_done}
         if len(drivers) == 1:
             return {**carried, "driver": drivers[0]}
@@ -157,42 +197,75 @@ class EstimatorTrainer(StageTrainer):
             for k, v in errors.items():
                 stats[k] = stats.get(k, 0.0) + v / len(parts)
                 stats[k.replace("anchor/", f"anchor_{backend}/")] = v
-        obs = {k: torch.cat([p[0][k] for p in parts], 1) for k in ESTIMATOR_KEYS}
+        obs = {k: torch.cat([p[0][k] for p in parts], 1) for k in self.keys}
         done_prev = torch.cat([p[1] for p in parts], 1)
         h0 = {k: torch.cat([p[2][k] for p in parts], 0) for k in parts[0][2]}
         return obs, done_prev, h0, stats
 
     def _collect_on(self, env: Any, driver: Any):
         """:meth:`collect` on one env; the carried observation and state are the first env's
-        (several envs need ``restart``, so theirs are never carried)."""
+        (several envs need ``restart``, so theirs are never carried). With ``fit=
+        "velocity-head"`` the sequences also hold ``z_p (T, N, Hp)``, the heads' input."""
         t_len, n = self.cfg.num_steps, env.num_envs
         if self.cfg.restart:
             self.obs = env.reset()
             self.h = self.model.estimator_state(n, self.device)
             self.last_done = torch.ones_like(self.last_done)
-        obs_seq = {
-            k: torch.empty((t_len, *self.obs[k].shape), device=self.device) for k in ESTIMATOR_KEYS
-        }
+            if isinstance(driver, PolicyDriver):
+                driver.restart()
+        seq: dict[str, torch.Tensor] = {}
         done_prev = torch.empty((t_len, n), dtype=torch.bool, device=self.device)
         h0 = {k: v.clone() for k, v in self.h.items()}
         err_sum: dict[str, float] = {}
         for t in range(t_len):
-            for k in ESTIMATOR_KEYS:
-                obs_seq[k][t].copy_(self.obs[k])
-            done_prev[t] = self.last_done
             one = {k: self.obs[k][None] for k in ESTIMATOR_KEYS}
-            anchors, self.h = self.model.estimate_sequence(one, self.h, self.last_done[None])
+            if isinstance(driver, PolicyDriver):
+                action, anchors, z_p = driver.step(self.obs, self.last_done)
+                anchors = {k: v[None] for k, v in anchors.items()}
+            else:
+                anchors, self.h = self.model.estimate_sequence(one, self.h, self.last_done[None])
+                action, z_p = driver(), self.h["h_prop"]
+            step = {**one, "z_p": z_p[None]} if self.head_only else one
+            for k in self.keys:
+                if k not in seq:
+                    seq[k] = torch.empty((t_len, *step[k].shape[1:]), device=self.device)
+                seq[k][t].copy_(step[k][0])
+            done_prev[t] = self.last_done
             for k, v in anchor_errors(anchors, one).items():
                 err_sum[k] = err_sum.get(k, 0.0) + v / t_len
-            self.obs, _, term, trunc, _ = env.step(driver())
+            self.obs, _, term, trunc, _ = env.step(action)
             self.last_done = term | trunc
-        return obs_seq, done_prev, h0, err_sum
+        return seq, done_prev, h0, err_sum
 
     def iterate(self) -> dict[str, float]:
         t0 = time.perf_counter()
         obs_seq, done_prev, h0, stats = self.collect()
         t1 = time.perf_counter()
         self.model.train()
+        c = self.cfg
+        n = done_prev.shape[1]
+        fit = self._fit_velocity_head if self.head_only else self._fit_sequences
+        sums, count = fit(obs_seq, done_prev, h0)
+        t2 = time.perf_counter()
+        samples = c.num_steps * n
+        self.samples += samples
+        stats.update({k: v / count for k, v in sums.items()})
+        stats["perf/samples_per_s"] = samples / max(t2 - t0, 1e-9)
+        stats["perf/collect_s"] = t1 - t0
+        stats["perf/update_s"] = t2 - t1
+        stats["samples"] = float(self.samples)
+        return stats
+
+    def _update(self, loss: torch.Tensor) -> None:
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite estimator loss at iteration {self.iteration}")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.params, self.cfg.max_grad_norm)
+        self.optimizer.step()
+
+    def _fit_sequences(self, obs_seq, done_prev, h0) -> tuple[dict[str, float], int]:
+        """``num_epochs`` passes of whole-sequence mini-batches; ``(loss sums, updates)``."""
         c = self.cfg
         sums: dict[str, float] = {}
         count = 0
@@ -204,29 +277,32 @@ class EstimatorTrainer(StageTrainer):
                 state0 = {k: v.index_select(0, ids) for k, v in h0.items()}
                 anchors, _ = self.model.estimate_sequence(sub, state0, done_prev[:, ids])
                 terms = self.model.estimation_terms(anchors, sub)
-                loss = torch.stack(list(terms.values())).sum()
-                if not torch.isfinite(loss):
-                    raise FloatingPointError(f"non-finite estimator loss at iteration {self.iteration}")
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                nn.utils.clip_grad_norm_(self.params, c.max_grad_norm)
-                self.optimizer.step()
+                self._update(torch.stack(list(terms.values())).sum())
                 for k, v in terms.items():
                     sums[f"loss/{k}"] = sums.get(f"loss/{k}", 0.0) + float(v.detach())
                 count += 1
-        t2 = time.perf_counter()
-        samples = c.num_steps * n
-        self.samples += samples
-        stats.update({k: v / count for k, v in sums.items()})
-        stats["perf/samples_per_s"] = samples / max(t2 - t0, 1e-9)
-        stats["perf/collect_s"] = t1 - t0
-        stats["perf/update_s"] = t2 - t1
-        stats["samples"] = float(self.samples)
-        return stats
+        return sums, count
+
+    def _fit_velocity_head(self, seq, done_prev, h0) -> tuple[dict[str, float], int]:
+        """``num_epochs`` passes over every recorded step, shuffled into ``num_mini_batches``:
+        the velocity head on ``z_p`` against ``vel_b`` (the loss of
+        ``estimation_terms["vel"]``); ``(loss sums, updates)``."""
+        c, head = self.cfg, self.model.anchor_heads["vel"]
+        z, target = seq["z_p"].flatten(0, 1), seq["vel_b"].flatten(0, 1)
+        total = torch.zeros((), device=self.device)
+        for _ in range(c.num_epochs):
+            perm = torch.randperm(len(z), generator=self.batch_gen).to(self.device)
+            for ids in perm.tensor_split(min(c.num_mini_batches, len(z))):
+                loss = (head(z[ids]) - target[ids]).square().sum(-1).mean()
+                self._update(loss)
+                total += loss.detach()
+        count = c.num_epochs * min(c.num_mini_batches, len(z))
+        return {"loss/vel": float(total)}, count
 
     def postfix(self, stats: Mapping[str, float]) -> dict[str, str]:
         return {
             "it": str(self.iteration),
             "goal_m": f"{stats.get('anchor/goal_error_m', float('nan')):.2f}",
+            "vel": f"{stats.get('anchor/vel_error', float('nan')):.3f}",
             "sps": f"{stats['perf/samples_per_s']:.0f}",
         }

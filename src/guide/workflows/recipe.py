@@ -112,7 +112,8 @@ def run_totals(run_dir: str | Path, upto: str | None = None) -> tuple[int, float
 
 
 def stage_env_config(cfg: TrainConfig, stage: str, backend: str = ""):
-    """The env config a stage trains in: the estimator's renders no depth and has the stage's
+    """The env config a stage trains in: the estimator's renders depth only for a policy
+    driver (``estimator.driver="policy"``) and has the stage's
     episode length (an episode still ends shortly after success, as the benchmark's do, so
     the estimator sees as many starts as late states) and, given, the locomotion ``backend``
     (one of ``estimator.backends``) and height bob; the others use ``cfg.env``."""
@@ -126,7 +127,7 @@ def stage_env_config(cfg: TrainConfig, stage: str, backend: str = ""):
     )
     return dataclasses.replace(
         cfg.env,
-        render_depth=False,
+        render_depth=est.driver == "policy",
         episode_length_s=est.episode_length_s,
         randomize_first_time_limit=not est.restart,
         locomotion_backend=backend or cfg.env.locomotion_backend,
