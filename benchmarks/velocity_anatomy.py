@@ -9,6 +9,11 @@ its step-to-step autocorrelation, its correlation with the mean vertical velocit
 step (the height change over one policy period) and with the estimate. Run it once per
 ``--backend`` on the same episodes to see what physics changes.
 
+It also asks whether the information is there: a linear read-out (ridge regression) of the
+velocity from the proprio GRU's output ``z_p``, the velocity head's input, fitted on the
+even-numbered episodes and scored on the odd ones. A read-out far better than the head means
+the head, not the encoder, is what misses (``estimator.fit=velocity-head`` refits it alone).
+
 Example::
 
     python benchmarks/velocity_anatomy.py --checkpoint models/cpu-full.pt \\
@@ -34,6 +39,7 @@ class VelocityRecorder(Recorder):
             "vel": obs[ANCHOR_KEYS["vel"]][:, :3].clone(),
             "vhat": anchors["vel"][:, :3].clone(),
             "z": self.env.base_pos_w[:, 2].clone(),
+            "z_p": self.policy.state["h_prop"][: self.env.num_envs].clone(),  # this step's
             "active": self.env.active.clone(),
             "episode": self.env.episode_index.clone(),
         }
@@ -65,6 +71,27 @@ def anatomy(rows: list, dt: float) -> dict[str, float]:
     }
 
 
+def linear_readout(rows: list, ridge: float = 1.0) -> dict[str, float]:
+    """3-D error [m/s] of a ridge read-out of the true velocity from ``z_p`` (and a bias),
+    fitted on the active steps of even-numbered episodes, scored on the odd ones, beside
+    the velocity head's on the same held-out steps."""
+    r = {k: torch.stack([row[k] for row in rows]).cpu().double() for k in ("z_p", "vel", "vhat")}
+    ep = torch.stack([row["episode"] for row in rows]).cpu()
+    act = torch.stack([row["active"] for row in rows]).cpu() & (ep >= 0)
+    x = torch.cat([r["z_p"], torch.ones_like(r["z_p"][..., :1])], -1)
+    fit, held = act & (ep % 2 == 0), act & (ep % 2 == 1)
+    if not fit.any() or not held.any():
+        return {"readout_error_3d": float("nan"), "head_error_3d_held_out": float("nan")}
+    xf = x[fit]
+    w = torch.linalg.solve(xf.T @ xf + ridge * torch.eye(x.shape[-1], dtype=x.dtype),
+                           xf.T @ r["vel"][fit])  # fmt: skip
+
+    def err(pred: torch.Tensor) -> float:
+        return float((pred - r["vel"][held]).norm(dim=-1).mean())
+
+    return {"readout_error_3d": err(x[held] @ w), "head_error_3d_held_out": err(r["vhat"][held])}
+
+
 def main(argv: list[str] | None = None) -> None:
     args = episode_parser(__doc__, episodes=50, layouts=10).parse_args(argv)
     metrics, _, rows, dt = run_recorded(args, VelocityRecorder, num_envs=50)
@@ -79,6 +106,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"corr. true vz, the step before's      {a['corr_vz_previous_step']:+.2f}")
     print(f"corr. true vz, the step's mean vz     {a['corr_vz_step_mean']:+.2f}")
     print(f"corr. estimated vz, true vz           {a['corr_estimate_vz']:+.2f}")
+    ro = linear_readout(rows)
+    print(f"held-out episodes: linear read-out of z_p / the head, 3-D m/s  "
+          f"{ro['readout_error_3d']:.3f} / {ro['head_error_3d_held_out']:.3f}")  # fmt: skip
 
 
 if __name__ == "__main__":
