@@ -240,8 +240,10 @@ def test_a_policy_driven_estimator_env_renders_depth_and_the_driver_is_the_polic
     assert torch.equal(anchors["vel"], expected.anchors["vel"])
 
 
-def test_a_velocity_head_fit_moves_only_that_head_and_fits_its_batch():
-    tr = _estimator(_cfg(estimator=dataclasses.replace(POLICY_HEAD, learning_rate=3e-3)))
+@pytest.mark.parametrize("driver", ["policy", "excitation"])
+def test_a_velocity_head_fit_moves_only_that_head_and_fits_its_batch(driver):
+    est = dataclasses.replace(POLICY_HEAD, driver=driver, learning_rate=3e-3)
+    tr = _estimator(_cfg(estimator=est))
     before = {n: p.detach().clone() for n, p in tr.model.named_parameters()}
     seq, done_prev, h0, stats = tr.collect()
     n_steps = EST.num_steps * EST.num_envs
