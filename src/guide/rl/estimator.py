@@ -146,7 +146,8 @@ class EstimatorTrainer(StageTrainer):
             self.drivers = [PolicyDriver(model, e.num_envs, self.device) for e in self.envs]
         else:
             self.drivers = [ExcitationDriver(e, self.drive_gen) for e in self.envs]
-        self.keys = ESTIMATOR_KEYS + (("z_p",) if self.head_only else ())
+        # what a collection keeps: the head's fit needs its input and targets, not the frames
+        self.keys = TARGET_KEYS + ("z_p",) if self.head_only else ESTIMATOR_KEYS
         self.obs = env.reset()
         n = env.num_envs
         self.h = model.estimator_state(n, self.device)
@@ -205,7 +206,8 @@ class EstimatorTrainer(StageTrainer):
     def _collect_on(self, env: Any, driver: Any):
         """:meth:`collect` on one env; the carried observation and state are the first env's
         (several envs need ``restart``, so theirs are never carried). With ``fit=
-        "velocity-head"`` the sequences also hold ``z_p (T, N, Hp)``, the heads' input."""
+        "velocity-head"`` the sequences hold the targets and ``z_p (T, N, Hp)``, the heads'
+        input, instead of the proprio frames."""
         t_len, n = self.cfg.num_steps, env.num_envs
         if self.cfg.restart:
             self.obs = env.reset()
