@@ -215,29 +215,33 @@ class EstimatorTrainer(StageTrainer):
             self.last_done = torch.ones_like(self.last_done)
             if isinstance(driver, PolicyDriver):
                 driver.restart()
-        seq: dict[str, torch.Tensor] = {}
+        shapes = {**{k: self.obs[k].shape for k in ESTIMATOR_KEYS}, "z_p": self.h["h_prop"].shape}
+        seq = {k: torch.empty((t_len, *shapes[k]), device=self.device) for k in self.keys}
         done_prev = torch.empty((t_len, n), dtype=torch.bool, device=self.device)
         h0 = {k: v.clone() for k, v in self.h.items()}
         err_sum: dict[str, float] = {}
         for t in range(t_len):
             one = {k: self.obs[k][None] for k in ESTIMATOR_KEYS}
-            if isinstance(driver, PolicyDriver):
-                action, anchors, z_p = driver.step(self.obs, self.last_done)
-                anchors = {k: v[None] for k, v in anchors.items()}
-            else:
-                anchors, self.h = self.model.estimate_sequence(one, self.h, self.last_done[None])
-                action, z_p = driver(), self.h["h_prop"]
-            step = {**one, "z_p": z_p[None]} if self.head_only else one
+            action, anchors, z_p = self._drive(driver, one)
+            step = {**self.obs, "z_p": z_p}
             for k in self.keys:
-                if k not in seq:
-                    seq[k] = torch.empty((t_len, *step[k].shape[1:]), device=self.device)
-                seq[k][t].copy_(step[k][0])
+                seq[k][t].copy_(step[k])
             done_prev[t] = self.last_done
             for k, v in anchor_errors(anchors, one).items():
                 err_sum[k] = err_sum.get(k, 0.0) + v / t_len
             self.obs, _, term, trunc, _ = env.step(action)
             self.last_done = term | trunc
         return seq, done_prev, h0, err_sum
+
+    def _drive(self, driver: Any, one: Mapping[str, torch.Tensor]):
+        """One step's ``(action (N, 3), anchors {k: (1, N, 3)}, z_p (N, Hp))`` at ``one``,
+        the current observation as a length-1 sequence: the policy driver's own, or the
+        estimator's (its state carried in ``self.h``) beside the scripted driver's action."""
+        if isinstance(driver, PolicyDriver):
+            action, anchors, z_p = driver.step(self.obs, self.last_done)
+            return action, {k: v[None] for k, v in anchors.items()}, z_p
+        anchors, self.h = self.model.estimate_sequence(one, self.h, self.last_done[None])
+        return driver(), anchors, self.h["h_prop"]
 
     def iterate(self) -> dict[str, float]:
         t0 = time.perf_counter()
