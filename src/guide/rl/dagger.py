@@ -212,7 +212,7 @@ class DaggerTrainer(StageTrainer):
         beta = self.beta
         if hasattr(env, "curricula"):
             env.curricula = beta <= c.curriculum_beta
-        stats: dict[str, float] = {}
+        sums: dict[str, torch.Tensor] = {}
         episodes: dict[str, list[torch.Tensor]] = {}
         collided = torch.zeros((t_len, n), dtype=torch.bool, device=dev)
         for t in range(t_len):
@@ -230,12 +230,11 @@ class DaggerTrainer(StageTrainer):
             student = out.mean + c.student_noise * noise
             use_teacher = torch.rand(n, generator=self.mix_gen, device=dev) < beta
             action = torch.where(use_teacher[:, None], label, student)
-            for k, v in anchor_errors(out.anchors, obs).items():
-                stats[k] = stats.get(k, 0.0) + v / t_len
-            err = ((out.mean - target).square() * self.weights).sum(-1).mean()
-            stats["imitation/rollout_error"] = stats.get("imitation/rollout_error", 0.0) + float(
-                err
-            ) / t_len
+            errors = anchor_errors(out.anchors, obs)
+            gap = (out.mean - target).square() * self.weights
+            errors["imitation/rollout_error"] = gap.sum(-1).mean()
+            for k, v in errors.items():  # summed on the device, read once after the loop
+                sums[k] = sums[k] + v / t_len if k in sums else v / t_len
             self.obs, _, term, trunc, extras = env.step(action)
             done = term | trunc
             hit = extras["terms"].get("collision")
@@ -252,6 +251,7 @@ class DaggerTrainer(StageTrainer):
         ended = torch.cat([roll["done_prev"][1:], self.last_done[None]])  # step t ended its episode
         roll["weight"] = collision_weights(collided, ended, c.collision_horizon, c.collision_weight)
         self.buffer.append(roll)
+        stats = {k: float(v) for k, v in sums.items()}
         stats["dagger/collision_steps"] = float(collided.float().mean())
         for k in ("success", "collided", "final_distance", "level"):
             if k in episodes:

@@ -60,16 +60,16 @@ def freeze_estimator(model: nn.Module) -> set[int]:
 
 
 def anchor_errors(anchors: Mapping[str, torch.Tensor], obs: Mapping[str, torch.Tensor]) -> dict:
-    """Mean anchor errors of the heads present, named as the PPO runner logs them: velocity L2
-    ``anchor/vel_error`` [m/s], goal / spawn xy L2 ``anchor/goal_error_m`` [m] ..."""
+    """Mean anchor errors of the heads present, 0-d tensors on the anchors' device (summed
+    there and read once, so a rollout loop does not wait on the device each step), named as
+    the PPO runner logs them: velocity L2 ``anchor/vel_error`` [m/s], goal / spawn xy L2
+    ``anchor/goal_error_m`` [m] ..."""
     out = {}
     for name, key in ANCHOR_KEYS.items():
         if name in anchors:
             dims = 3 if name == "vel" else 2
             err = torch.linalg.vector_norm(anchors[name][..., :dims] - obs[key][..., :dims], dim=-1)
-            out["anchor/vel_error" if name == "vel" else f"anchor/{name}_error_m"] = float(
-                err.mean()
-            )
+            out["anchor/vel_error" if name == "vel" else f"anchor/{name}_error_m"] = err.mean()
     return out
 
 
@@ -219,7 +219,7 @@ class EstimatorTrainer(StageTrainer):
         seq = {k: torch.empty((t_len, *shapes[k]), device=self.device) for k in self.keys}
         done_prev = torch.empty((t_len, n), dtype=torch.bool, device=self.device)
         h0 = {k: v.clone() for k, v in self.h.items()}
-        err_sum: dict[str, float] = {}
+        err_sum: dict[str, torch.Tensor] = {}
         for t in range(t_len):
             one = {k: self.obs[k][None] for k in ESTIMATOR_KEYS}
             action, anchors, z_p = self._drive(driver, one)
@@ -228,10 +228,10 @@ class EstimatorTrainer(StageTrainer):
                 seq[k][t].copy_(step[k])
             done_prev[t] = self.last_done
             for k, v in anchor_errors(anchors, one).items():
-                err_sum[k] = err_sum.get(k, 0.0) + v / t_len
+                err_sum[k] = err_sum[k] + v / t_len if k in err_sum else v / t_len
             self.obs, _, term, trunc, _ = env.step(action)
             self.last_done = term | trunc
-        return seq, done_prev, h0, err_sum
+        return seq, done_prev, h0, {k: float(v) for k, v in err_sum.items()}
 
     def _drive(self, driver: Any, one: Mapping[str, torch.Tensor]):
         """One step's ``(action (N, 3), anchors {k: (1, N, 3)}, z_p (N, Hp))`` at ``one``,
