@@ -31,7 +31,7 @@ from torch import nn
 from guide.config.rl import DaggerConfig
 from guide.contracts import ACTOR_KEYS, TARGET_KEYS
 from guide.rl.checkpoint import CheckpointError
-from guide.rl.estimator import anchor_errors, freeze_estimator
+from guide.rl.estimator import anchor_errors, freeze_estimator, read_sums, sum_into
 from guide.rl.stage import StageTrainer
 
 __all__ = [
@@ -233,8 +233,7 @@ class DaggerTrainer(StageTrainer):
             errors = anchor_errors(out.anchors, obs)
             gap = (out.mean - target).square() * self.weights
             errors["imitation/rollout_error"] = gap.sum(-1).mean()
-            for k, v in errors.items():  # summed on the device, read once after the loop
-                sums[k] = sums[k] + v / t_len if k in sums else v / t_len
+            sum_into(sums, errors, t_len)
             self.obs, _, term, trunc, extras = env.step(action)
             done = term | trunc
             hit = extras["terms"].get("collision")
@@ -251,7 +250,7 @@ class DaggerTrainer(StageTrainer):
         ended = torch.cat([roll["done_prev"][1:], self.last_done[None]])  # step t ended its episode
         roll["weight"] = collision_weights(collided, ended, c.collision_horizon, c.collision_weight)
         self.buffer.append(roll)
-        stats = {k: float(v) for k, v in sums.items()}
+        stats = read_sums(sums)
         stats["dagger/collision_steps"] = float(collided.float().mean())
         for k in ("success", "collided", "final_distance", "level"):
             if k in episodes:

@@ -37,6 +37,8 @@ __all__ = [
     "anchor_errors",
     "estimator_parameters",
     "freeze_estimator",
+    "read_sums",
+    "sum_into",
 ]
 
 ESTIMATOR_KEYS = ESTIMATOR_INPUTS + TARGET_KEYS
@@ -71,6 +73,18 @@ def anchor_errors(anchors: Mapping[str, torch.Tensor], obs: Mapping[str, torch.T
             err = torch.linalg.vector_norm(anchors[name][..., :dims] - obs[key][..., :dims], dim=-1)
             out["anchor/vel_error" if name == "vel" else f"anchor/{name}_error_m"] = err.mean()
     return out
+
+
+def sum_into(sums: dict[str, torch.Tensor], values: Mapping[str, torch.Tensor], over: int) -> None:
+    """Add ``values / over`` (0-d tensors) into ``sums`` on their device, without reading them:
+    a rollout loop's running means (:func:`read_sums` reads them once, after the loop)."""
+    for k, v in values.items():
+        sums[k] = sums[k] + v / over if k in sums else v / over
+
+
+def read_sums(sums: Mapping[str, torch.Tensor]) -> dict[str, float]:
+    """``sums`` as floats, in one read of the device."""
+    return dict(zip(sums, torch.stack(list(sums.values())).tolist())) if sums else {}
 
 
 class PolicyDriver:
@@ -227,11 +241,10 @@ class EstimatorTrainer(StageTrainer):
             for k in self.keys:
                 seq[k][t].copy_(step[k])
             done_prev[t] = self.last_done
-            for k, v in anchor_errors(anchors, one).items():
-                err_sum[k] = err_sum[k] + v / t_len if k in err_sum else v / t_len
+            sum_into(err_sum, anchor_errors(anchors, one), t_len)
             self.obs, _, term, trunc, _ = env.step(action)
             self.last_done = term | trunc
-        return seq, done_prev, h0, {k: float(v) for k, v in err_sum.items()}
+        return seq, done_prev, h0, read_sums(err_sum)
 
     def _drive(self, driver: Any, one: Mapping[str, torch.Tensor]):
         """One step's ``(action (N, 3), anchors {k: (1, N, 3)}, z_p (N, Hp))`` at ``one``,
