@@ -444,6 +444,35 @@ def test_dagger_weights_the_steps_before_a_collision():
     torch.testing.assert_close(loss_w, (err * roll["weight"]).sum() / roll["weight"].sum())
 
 
+def test_dagger_weights_the_steps_where_the_route_leads_away_from_the_goal():
+    dag = dataclasses.replace(DAG, detour_weight=2.0, collision_weight=4.0, collision_horizon=1)
+    tr = _dagger(_cfg(dagger=dag))
+    real_step, calls = tr.env.step, []
+
+    def away(carrot):  # env 0's route leads away from the goal at steps 1 and 2
+        calls.append(None)
+        flags = torch.zeros(tr.env.num_envs, dtype=torch.bool)
+        flags[0] = len(calls) in (2, 3)
+        return flags
+
+    def step(action):  # env 0 touches an obstacle at step 2
+        out = real_step(action)
+        hit = torch.zeros(tr.env.num_envs)
+        hit[0] = float(len(calls) == 3)
+        out[4]["terms"]["collision"] = hit
+        return out
+
+    tr.teacher._leads_away, tr.env.step = away, step
+    stats = tr.collect()
+    assert tr.buffer[-1]["weight"][:, 0].tolist() == [1.0, 3.0, 7.0, 1.0, 1.0, 1.0]
+    assert bool((tr.buffer[-1]["weight"][:, 1:] == 1.0).all())
+    assert stats["dagger/detour_steps"] == pytest.approx(2 / (6 * tr.env.num_envs))
+    with pytest.raises(ConfigError, match="field teacher"):
+        dataclasses.replace(DAG, detour_weight=1.0, teacher="explorer")
+    with pytest.raises(ConfigError, match="detour_weight"):
+        dataclasses.replace(DAG, detour_weight=-1.0)
+
+
 def test_compact_depth_replay_equals_the_full_windows():
     tr = _dagger(_cfg())
     tr.collect()

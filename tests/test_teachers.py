@@ -112,6 +112,24 @@ def test_field_teacher_steps_away_from_a_wall_before_turning_when_asked():
         FieldTeacher(clear, escape=(0.4, 0.18))
 
 
+def test_field_teacher_flags_the_steps_where_its_route_leads_away_from_the_goal():
+    open_ = _fixed_env((3.0, 6.0, 0.0), (9.0, 6.0, 0.0))  # nothing between
+    teacher = FieldTeacher(open_)
+    teacher()
+    assert not bool(teacher.detour[0])
+    # along a maze's edge, the goal two corners away: the route winds, partly away from it
+    env = _fixed_env((1.2, 1.2, 0.0), (10.8, 1.2, 0.0), kind="maze", level=0.0, seed=0)
+    teacher, flags = FieldTeacher(env), []
+
+    def drive(obs):
+        action = teacher()
+        flags.append(bool(teacher.detour[0]))
+        return action
+
+    assert _run(env, drive, 300) is not None
+    assert 0 < sum(flags) < len(flags) / 2
+
+
 def test_excitation_driver_is_seeded_and_bounded():
     def actions(seed):
         env = make_env(SMOKE, num_envs=6, seed=0)

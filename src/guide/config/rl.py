@@ -322,6 +322,12 @@ class DaggerConfig:
     0: every step weighs the same."""
     collision_horizon: int = 10
     """... within this many policy steps [steps]."""
+    detour_weight: float = 0.0
+    """Extra weight of the imitation error at the steps where the field teacher's route leads
+    away from the goal (its carrot more than 90 deg from the goal's direction:
+    ``FieldTeacher.detour``), added to the collision weight: ``1 + detour_weight`` there. Out
+    of a dead end the student's own pull is toward the goal; these are the labels it must
+    follow against it. 0: off."""
     ema_decay: float = 0.0
     """The stage hands on an exponential moving average of the trained weights, updated
     after every iteration's update: ``avg = ema_decay * avg + (1 - ema_decay) * weights``,
@@ -352,6 +358,10 @@ class DaggerConfig:
             )
         if self.collision_weight < 0:
             raise ConfigError(f"dagger.collision_weight must be >= 0; got {self.collision_weight}")
+        if self.detour_weight < 0:
+            raise ConfigError(f"dagger.detour_weight must be >= 0; got {self.detour_weight}")
+        if self.detour_weight and self.teacher != "field":
+            raise ConfigError("dagger.detour_weight needs the field teacher (it reads its route)")
         if self.iterations < 0 or self.learning_rate <= 0 or len(self.action_weights) != 3:
             raise ConfigError(
                 "dagger.iterations >= 0, learning_rate > 0 and 3 action_weights needed"

@@ -84,6 +84,9 @@ class FieldTeacher:
         self.hold_radius = hold_radius
         self.behind = float(behind)
         self.turn = torch.zeros(env.num_envs, device=env.device)  # committed turn direction
+        self.detour = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
+        """``(N,)`` at the last call: the carrot lies more than 90 deg from the goal's direction
+        (the route leads away from the goal: out of a dead end, round a wall)."""
         dev = env.device
         radii = torch.arange(1, int(round(lookahead / ray_step)) + 1, device=dev) * ray_step
         angles = torch.arange(num_angles, device=dev) * (2 * math.pi / num_angles)
@@ -185,6 +188,7 @@ class FieldTeacher:
     def __call__(self) -> torch.Tensor:
         """``(N, 3)`` raw twists ``[vx, vy, wz]`` within each env's ``a_max``."""
         carrot, visible = self.carrot()
+        self.detour = self._leads_away(carrot)
         behind: float | torch.Tensor = self.behind
         if self.contact_behind is not None:
             hit = self.env.last_collided
@@ -196,6 +200,13 @@ class FieldTeacher:
         if self.escape is not None:
             action = self._step_away(action)
         return action
+
+    def _leads_away(self, carrot: torch.Tensor) -> torch.Tensor:
+        """``(N,)``: the direction to ``carrot`` and the one to the goal are more than 90 deg
+        apart (a negative dot product; the goal itself as carrot never is)."""
+        env = self.env
+        xy = env.world.to_tile(env.tile, env.base_pos_w[:, :2])
+        return ((carrot - xy) * (env.goal_l[:, :2] - xy)).sum(-1) < 0
 
     def _step_away(self, action: torch.Tensor) -> torch.Tensor:
         """``action`` plus the escape rule (see ``escape``), within each env's ``a_max``."""

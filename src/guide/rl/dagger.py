@@ -8,7 +8,8 @@ and the student's otherwise, and the teacher's action is stored as the label eit
 recurrent sequences as PPO does, from the stored initial recurrent state, with the depth kept
 compact (one frame per step) and in float16, and minimises the weighted squared error of the
 student's mean action to the label (steps that lead into a collision weighted up by
-``collision_weight``, :func:`collision_weights`; yaw-rate labels at the limit optionally
+``collision_weight``, :func:`collision_weights`, and the steps where the teacher's route
+leads away from the goal by ``detour_weight``; yaw-rate labels at the limit optionally
 past it, :func:`overshoot_turns`) plus ``estimation_coef`` times the anchor
 loss. The env's curricula move only once ``beta`` is at most ``curriculum_beta`` (the
 teacher's successes are not the student's). The last ``buffer_rollouts`` rollouts form the
@@ -215,6 +216,7 @@ class DaggerTrainer(StageTrainer):
         sums: dict[str, torch.Tensor] = {}
         episodes: dict[str, list[torch.Tensor]] = {}
         collided = torch.zeros((t_len, n), dtype=torch.bool, device=dev)
+        detour = torch.zeros((t_len, n), dtype=torch.bool, device=dev)
         for t in range(t_len):
             obs = self.obs
             for k in DAGGER_KEYS:
@@ -224,6 +226,8 @@ class DaggerTrainer(StageTrainer):
             roll["done_prev"][t] = self.last_done
             out = self.model.act(obs, self.state, deterministic=True)
             label = self.teacher()
+            if c.detour_weight:
+                detour[t] = self.teacher.detour
             target = overshoot_turns(label, env.a_max, c.turn_overshoot)
             roll["labels"][t] = target
             noise = torch.randn(label.shape, generator=self.mix_gen, device=dev)
@@ -249,9 +253,12 @@ class DaggerTrainer(StageTrainer):
             self.last_done = done
         ended = torch.cat([roll["done_prev"][1:], self.last_done[None]])  # step t ended its episode
         roll["weight"] = collision_weights(collided, ended, c.collision_horizon, c.collision_weight)
+        roll["weight"] += c.detour_weight * detour.float()
         self.buffer.append(roll)
         stats = read_sums(sums)
         stats["dagger/collision_steps"] = float(collided.float().mean())
+        if c.detour_weight:
+            stats["dagger/detour_steps"] = float(detour.float().mean())
         for k in ("success", "collided", "final_distance", "level"):
             if k in episodes:
                 stats[f"episode/{k}"] = float(torch.cat(episodes[k]).mean())
