@@ -1,0 +1,37 @@
+"""The benchmark diagnostics' per-episode arithmetic (``benchmarks/timeout_anatomy.py``)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from timeout_anatomy import episode_summary  # noqa: E402
+
+
+def test_timeout_summary_of_a_drive_a_stop_and_a_turn_in_place():
+    dt = 0.1
+    # 10 steps straight at 0.5 m/s, 5 standing, 5 turning at 1 rad/s; env 1 is another episode
+    x = np.concatenate([np.arange(11) * 0.05, np.full(9, 0.5)])
+    xy = np.stack([x, np.zeros(20)], -1)
+    yaw = np.concatenate([np.zeros(15), np.arange(1, 6) * 0.1])
+    goal = np.stack([2.0 - x, np.zeros(20)], -1)  # the goal 2 m ahead of the start, base frame
+    r = {
+        "xy": np.stack([xy, xy + 5], 1),
+        "yaw": np.stack([yaw, yaw], 1),
+        "goal": np.stack([goal, goal], 1),
+        "goal_hat": np.stack([goal + [0.3, 0.4], goal], 1),
+        "detour": np.stack([np.arange(20) < 4, np.zeros(20, bool)], 1),
+    }
+    s = episode_summary(r, np.arange(20), 0, dt)
+    assert s["duration_s"] == pytest.approx(2.0)
+    assert s["path_m"] == pytest.approx(0.5)
+    assert (s["closest_m"], s["final_m"]) == pytest.approx((1.5, 1.5))
+    assert s["estimate_error_m"] == pytest.approx(0.5)
+    assert s["cells"] == 1  # 0.5 m inside one 0.7 m cell
+    # 19 step-to-step motions: 10 fast, 5 turning in place (14 -> 19), 4 standing
+    assert (s["fast"], s["spin"], s["stand"]) == pytest.approx((10 / 19, 5 / 19, 4 / 19))
+    assert s["detour"] == pytest.approx(0.2)
