@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from guide.envs.teachers import FieldTeacher
-from recorded_episodes import episode_parser, run_recorded
+from recorded_episodes import episode_parser, per_episode, run_recorded
 
 PULSE_STEPS = 20
 """``--handover pulse``: teacher steps after each contact (2 s at 10 Hz)."""
@@ -71,20 +71,14 @@ class Recorder:
 
 def episodes(rows: list, dt: float) -> dict[int, dict[str, np.ndarray]]:
     """``{episode: {contact, d_goal, yaw_rate}}`` per-step arrays of each recorded episode."""
-    r = {k: torch.stack([row[k] for row in rows]).cpu().numpy() for k in rows[0]}
-    out: dict[int, dict[str, np.ndarray]] = {}
-    for i in range(r["episode"].shape[1]):
-        for e in np.unique(r["episode"][:, i]):
-            idx = np.nonzero((r["episode"][:, i] == e) & r["active"][:, i])[0]
-            if e < 0 or len(idx) < 2:
-                continue
-            yaw = np.unwrap(r["yaw"][idx, i])
-            out[int(e)] = {
-                "contact": r["contact"][idx, i],
-                "d_goal": r["d_goal"][idx, i],
-                "yaw_rate": np.abs(np.gradient(yaw, dt)),
-            }
-    return out
+    return {
+        e: {
+            "contact": ep["contact"],
+            "d_goal": ep["d_goal"],
+            "yaw_rate": np.abs(np.gradient(np.unwrap(ep["yaw"]), dt)),
+        }
+        for e, ep in per_episode(rows)
+    }
 
 
 def first_contacts(eps: dict[int, dict[str, np.ndarray]], dt: float) -> np.ndarray:

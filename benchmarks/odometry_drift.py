@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from guide.contracts import PROPRIO_SLICES
-from recorded_episodes import Recorder, episode_parser, run_recorded
+from recorded_episodes import Recorder, episode_parser, per_episode, run_recorded
 
 
 class PoseRecorder(Recorder):
@@ -64,24 +64,19 @@ def _integrate(v: np.ndarray, psi: np.ndarray, dt: float) -> np.ndarray:
 
 def episode_errors(rows: list, dt: float) -> dict[int, dict[str, tuple[float, float]]]:
     """``{episode: {estimate: (mean error, final error)}}`` in metres."""
-    r = {k: torch.stack([row[k] for row in rows]).cpu().numpy() for k in rows[0]}
     out: dict[int, dict[str, tuple[float, float]]] = {}
-    for i in range(r["episode"].shape[1]):
-        for e in np.unique(r["episode"][:, i]):
-            idx = np.nonzero((r["episode"][:, i] == e) & r["active"][:, i])[0]
-            if e < 0 or len(idx) < 2:
-                continue
-            truth = _true_pose(r["spawn"][idx, i])
-            psi = r["pose"][idx, i, 2]
-            est = {
-                "prior": r["pose"][idx, i, :2],
-                "command": _integrate(r["cmd"][idx, i], psi, dt),
-                "head": _integrate(r["vhat"][idx, i], psi, dt),
-                "true velocity": _integrate(r["vel"][idx, i], psi, dt),
-            }
-            errs = {k: np.linalg.norm(p - truth, axis=-1) for k, p in est.items()}
-            errs["anchors"] = np.linalg.norm(r["ghat"][idx, i] - r["goal"][idx, i], axis=-1)
-            out[int(e)] = {k: (float(v.mean()), float(v[-1])) for k, v in errs.items()}
+    for e, ep in per_episode(rows):
+        truth = _true_pose(ep["spawn"])
+        psi = ep["pose"][:, 2]
+        est = {
+            "prior": ep["pose"][:, :2],
+            "command": _integrate(ep["cmd"], psi, dt),
+            "head": _integrate(ep["vhat"], psi, dt),
+            "true velocity": _integrate(ep["vel"], psi, dt),
+        }
+        errs = {k: np.linalg.norm(p - truth, axis=-1) for k, p in est.items()}
+        errs["anchors"] = np.linalg.norm(ep["ghat"] - ep["goal"], axis=-1)
+        out[e] = {k: (float(v.mean()), float(v[-1])) for k, v in errs.items()}
     return out
 
 

@@ -4,15 +4,19 @@ eval`` does, deterministic) through a recording wrapper of its controller.
 ``episode_parser`` gives the common command line (checkpoint, setting, episodes, layouts,
 seed, device, locomotion backend); ``run_recorded`` plays the episodes with ``wrap(policy, env, rows)`` around the
 checkpoint's controller, the wrapper appending what it records to ``rows``; ``Recorder`` is
-such a wrapper around the policy, for a diagnostic that only watches.
+such a wrapper around the policy, for a diagnostic that only watches; ``per_episode`` cuts the
+recorded rows into episodes.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
+
+import numpy as np
+import torch
 
 from guide.config.eval import EvalConfig
 from guide.eval.runner import evaluate_setting
@@ -71,3 +75,15 @@ def run_recorded(
                      num_envs=min(args.episodes, num_envs), deployment_mode=False)  # fmt: skip
     metrics, log, _ = evaluate_setting(recording, args.setting, env_cfg, cfg, args.device)
     return metrics, log, rows, dt["step"]
+
+
+def per_episode(rows: list) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """``(episode, {key: array over its steps})`` of every episode recorded in ``rows`` (each
+    row a dict of ``(N, ...)`` tensors with ``episode`` and ``active``), over its active steps;
+    episodes with fewer than two are left out."""
+    r = {k: torch.stack([row[k] for row in rows]).cpu().numpy() for k in rows[0]}
+    for i in range(r["episode"].shape[1]):
+        for e in np.unique(r["episode"][:, i]):
+            idx = np.nonzero((r["episode"][:, i] == e) & r["active"][:, i])[0]
+            if e >= 0 and len(idx) >= 2:
+                yield int(e), {k: v[idx, i] for k, v in r.items()}

@@ -28,7 +28,7 @@ import torch
 
 from guide.contracts import ANCHOR_KEYS
 from guide.envs.teachers import FieldTeacher
-from recorded_episodes import Recorder, episode_parser, run_recorded
+from recorded_episodes import Recorder, episode_parser, per_episode, run_recorded
 
 CELL_M = 0.7
 """Grid cell of the visited-cells count [m] (half a maze-hard corridor's pitch)."""
@@ -61,39 +61,33 @@ class DetourRecorder(Recorder):
         }
 
 
-def episode_summary(r: dict[str, np.ndarray], idx: np.ndarray, i: int, dt: float) -> dict:
-    """The :data:`FIELDS` of env ``i``'s episode at steps ``idx`` of the stacked rows ``r``."""
-    xy, goal = r["xy"][idx, i], r["goal"][idx, i]
+def episode_summary(ep: dict[str, np.ndarray], dt: float) -> dict:
+    """The :data:`FIELDS` of one episode's recorded steps ``ep`` (:class:`DetourRecorder`'s
+    keys, one array each over the episode's steps)."""
+    xy, goal = ep["xy"], ep["goal"]
     dist = np.linalg.norm(goal, axis=-1)
     speed = np.linalg.norm(np.diff(xy, axis=0), axis=-1) / dt
-    turn = np.abs(np.diff(np.unwrap(r["yaw"][idx, i]))) / dt
+    turn = np.abs(np.diff(np.unwrap(ep["yaw"]))) / dt
     slow = speed < 0.1
     return {
-        "duration_s": len(idx) * dt,
+        "duration_s": len(xy) * dt,
         "closest_m": dist.min(),
         "final_m": dist[-1],
-        "estimate_error_m": np.linalg.norm(goal[-1] - r["goal_hat"][idx[-1], i]),
+        "estimate_error_m": np.linalg.norm(goal[-1] - ep["goal_hat"][-1]),
         "path_m": speed.sum() * dt,
         "cells": len({tuple(c) for c in np.floor(xy / CELL_M).astype(int)}),
         "fast": (speed > 0.4).mean(),
         "spin": (slow & (turn > 0.2)).mean(),
         "stand": (slow & (turn <= 0.2)).mean(),
-        "detour": r["detour"][idx, i].mean(),
+        "detour": ep["detour"].mean(),
     }
 
 
 def summaries(rows: list, dt: float) -> dict[int, dict]:
     """``{episode: summary}`` of every recorded episode (see :func:`episode_summary`), with
     ``contact``: whether it ever touched a wall."""
-    r = {k: torch.stack([row[k] for row in rows]).cpu().numpy() for k in rows[0]}
-    out: dict[int, dict] = {}
-    for i in range(r["episode"].shape[1]):
-        for e in np.unique(r["episode"][:, i]):
-            idx = np.nonzero((r["episode"][:, i] == e) & r["active"][:, i])[0]
-            if e < 0 or len(idx) < 2:
-                continue
-            out[int(e)] = {**episode_summary(r, idx, i, dt), "contact": r["contact"][idx, i].any()}
-    return out
+    return {e: {**episode_summary(ep, dt), "contact": ep["contact"].any()}
+            for e, ep in per_episode(rows)}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:
