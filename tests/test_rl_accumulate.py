@@ -51,6 +51,19 @@ def test_rounds_resume_from_the_shipped_checkpoint_and_ship_only_improvements(tm
     assert not [p for p in models.iterdir() if p.name.startswith(".")]  # no candidate left over
 
 
+def test_a_round_trains_on_the_configs_torch_threads(tmp_path, monkeypatch):
+    """``runner.torch_threads`` holds for an accumulation round as for ``guide train``."""
+    calls: list[int] = []
+    monkeypatch.setattr(torch, "set_num_threads", calls.append)
+    kw = dict(models_dir=tmp_path / "models", protocol=PROTOCOL, out=tmp_path / "runs",
+              progress=False)  # fmt: skip
+    accumulate("smoke", minutes=5.0, overrides={**FAST, "runner.torch_threads": 1}, **kw)
+    assert calls == [1]
+    calls.clear()
+    accumulate("smoke", minutes=5.0, overrides={**FAST, "runner.iterations": 4}, **kw)
+    assert calls == []  # 0: torch's default is left alone
+
+
 def test_shipped_checkpoint_is_a_quarter_and_acts_like_the_original(tmp_path):
     from guide.cli.train import main as train_main
 

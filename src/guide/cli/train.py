@@ -34,8 +34,6 @@ import argparse
 import logging
 import sys
 
-import torch
-
 from guide.cli.errors import FAILURE, INTERRUPTED, OK
 from guide.config.base import ConfigError, override, require_device, to_dict
 from guide.config.rl import TRAIN_PRESETS, RunnerConfig, TrainConfig, get_train_config
@@ -116,9 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     require_device(cfg.runner.device)
     from guide.rl.checkpoint import check_config, load_checkpoint
     from guide.rl.distributed import init_distributed
+    from guide.workflows.factory import set_torch_threads
 
-    if cfg.runner.torch_threads > 0:
-        torch.set_num_threads(cfg.runner.torch_threads)
+    set_torch_threads(cfg)
     ctx, device = init_distributed(cfg.runner.device)
     if not ctx.is_main:
         logging.getLogger().setLevel(logging.WARNING)

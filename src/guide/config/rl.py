@@ -458,8 +458,11 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
             learning_rate=3e-4,
             critic_warmup_iterations=20,
         ),
+        # torch's default threads (all cores), what every accumulation round trained with: on
+        # the otherwise idle 2-core machine a DAgger iteration of 72-step sequences ran 1,200
+        # samples/s on two threads against 860 on one (docs/training.md)
         runner=RunnerConfig(
-            num_envs=128, iterations=10**6, save_interval=10, torch_threads=1, max_time_s=1800.0
+            num_envs=128, iterations=10**6, save_interval=10, torch_threads=0, max_time_s=1800.0
         ),
         stages=("estimator", "dagger", "ppo"),
         estimator=EstimatorConfig(iterations=10**6, max_time_s=900.0),

@@ -343,6 +343,7 @@ def _train_round(
     with :func:`continuing_overrides` under ``overrides``)."""
     from guide.config.base import override
     from guide.config.rl import get_train_config
+    from guide.workflows.factory import set_torch_threads
     from guide.workflows.recipe import run_totals, with_time_budget
 
     cfg = get_train_config(preset)
@@ -361,6 +362,7 @@ def _train_round(
     if shipped_pt.is_file():
         overrides = {**continuing_overrides(override(cfg, overrides)), **overrides}
     cfg = override(cfg, {**over, **overrides})
+    set_torch_threads(cfg)
     if tuple(cfg.stages) == ("ppo",):
         return _Round(*_train_ppo(cfg, shipped_pt, device), samples=None, overrides=overrides)
     checkpoint, history, run_dir = _train_stages(cfg, shipped_pt, device, minutes, stages)

@@ -32,6 +32,7 @@ __all__ = [
     "load_policy",
     "policy_env_config",
     "make_runner",
+    "set_torch_threads",
 ]
 
 log = logging.getLogger(__name__)
@@ -41,6 +42,12 @@ def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
     """Rebuild a :class:`TrainConfig` from ``to_dict`` output (strict: unknown or missing
     fields raise ConfigError naming them)."""
     return from_dict(TrainConfig, data)
+
+
+def set_torch_threads(cfg: TrainConfig) -> None:
+    """Apply ``cfg.runner.torch_threads`` to this process (0: leave torch's default)."""
+    if cfg.runner.torch_threads > 0:
+        torch.set_num_threads(cfg.runner.torch_threads)
 
 
 def build_env(cfg: TrainConfig, num_envs: int, seed: int, device: str | torch.device) -> Any:
