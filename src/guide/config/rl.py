@@ -333,7 +333,10 @@ class DaggerConfig:
     after every iteration's update: ``avg = ema_decay * avg + (1 - ema_decay) * weights``,
     starting from the weights the stage began with (an average over about ``1 / (1 -
     ema_decay)`` iterations); the student acts with the current weights throughout. 0: the
-    final weights, not averaged."""
+    final weights, not averaged. The starting weights keep ``ema_decay ** iterations`` of the
+    average: from scratch, 0.995 over 572 iterations kept 5.7 % of the untrained ones and
+    lost 15 points on the shipping protocol (docs/training.md, the fifth lineage); 0.99 over
+    the thousand iterations of a first run keeps nothing of them."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.ema_decay < 1.0:
