@@ -402,6 +402,22 @@ def test_dagger_does_not_touch_the_critic_and_fits_the_labels():
     assert len(actor_parameters(tr.model)) > 0
 
 
+def test_dagger_learning_rate_falls_linearly_over_the_budget_to_its_end_scale():
+    dag = dataclasses.replace(DAG, iterations=4, learning_rate=1e-3, learning_rate_end_scale=0.25)
+    tr = _dagger(_cfg(dagger=dag))
+    tr.collect()
+    seen = []
+    for it in (0, 2, 4):  # by iterations without a time budget
+        tr.iteration = it
+        tr.update()
+        seen.append(tr.optimizer.param_groups[0]["lr"])
+    assert seen == pytest.approx([1e-3, 6.25e-4, 2.5e-4])
+    tr.max_time_s, tr.elapsed_s = 100.0, 50.0  # by the time budget when there is one
+    assert tr.learning_rate == pytest.approx(6.25e-4)
+    with pytest.raises(ConfigError, match="learning_rate_end_scale"):
+        DaggerConfig(learning_rate_end_scale=0.0)
+
+
 def test_collision_weights_cover_the_steps_before_a_contact_in_the_same_episode():
     collided = torch.tensor([0, 0, 0, 1, 0, 0, 0, 1], dtype=torch.bool)[:, None]
     done = torch.tensor([0, 0, 0, 0, 1, 0, 0, 0], dtype=torch.bool)[:, None]

@@ -305,6 +305,9 @@ class DaggerConfig:
     """A mini-batch holds ``num_envs / num_mini_batches`` envs' sequences."""
     learning_rate: float = 5e-4
     """Adam learning rate."""
+    learning_rate_end_scale: float = 1.0
+    """The learning rate falls linearly from ``learning_rate`` to this many times it by the
+    end of the stage (its time budget when it has one, else its ``iterations``); 1: constant."""
     max_grad_norm: float = 1.0
     """Gradient-norm clip."""
     estimation_coef: float = 5.0
@@ -353,6 +356,9 @@ class DaggerConfig:
             raise ConfigError("dagger.beta_start, beta_end and curriculum_beta must be in [0, 1]")
         if not math.isfinite(self.turn_overshoot) or self.turn_overshoot < 1.0:
             raise ConfigError(f"dagger.turn_overshoot must be >= 1; got {self.turn_overshoot}")
+        if not 0.0 < self.learning_rate_end_scale <= 1.0:
+            raise ConfigError("dagger.learning_rate_end_scale must be in (0, 1]; got "
+                              f"{self.learning_rate_end_scale}")  # fmt: skip
         if self.teacher_escape < 0:
             raise ConfigError(f"dagger.teacher_escape must be >= 0; got {self.teacher_escape}")
         if self.teacher_hold_radius < 0 or self.teacher_behind <= 0 or self.teacher_contact_behind < 0:

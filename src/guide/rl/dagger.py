@@ -155,6 +155,16 @@ class DaggerTrainer(StageTrainer):
             frac = min(1.0, self.iteration / max(1, c.beta_iterations))
         return c.beta_start + (c.beta_end - c.beta_start) * frac
 
+    @property
+    def learning_rate(self) -> float:
+        """Adam's learning rate at the current iteration (``cfg.learning_rate_end_scale``)."""
+        c = self.cfg
+        if self.max_time_s > 0:
+            frac = min(1.0, self.elapsed_s / self.max_time_s)
+        else:
+            frac = min(1.0, self.iteration / max(1, self.iterations))
+        return c.learning_rate * (1.0 + (c.learning_rate_end_scale - 1.0) * frac)
+
     def carried_state(self) -> dict[str, Any]:
         teacher = self.teacher.state_dict() if hasattr(self.teacher, "state_dict") else {}
         return {
@@ -264,6 +274,7 @@ class DaggerTrainer(StageTrainer):
                 stats[f"episode/{k}"] = float(torch.cat(episodes[k]).mean())
         stats["episode/count"] = float(sum(len(v) for v in episodes.get("success", [])))
         stats["dagger/beta"] = beta
+        stats["dagger/learning_rate"] = self.learning_rate
         return stats
 
     # -- update ----------------------------------------------------------------------------------
@@ -290,6 +301,8 @@ class DaggerTrainer(StageTrainer):
         sums: dict[str, torch.Tensor] = {}
         n = self.env.num_envs
         size = max(1, n // c.num_mini_batches)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate
         for _ in range(c.updates_per_iteration):
             r = int(torch.randint(len(self.buffer), (1,), generator=self.batch_gen))
             ids = torch.randperm(n, generator=self.batch_gen)[:size].to(self.device)
