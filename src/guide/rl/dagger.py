@@ -145,24 +145,25 @@ class DaggerTrainer(StageTrainer):
         """The current weights the average replaced at the end (:meth:`finish`), kept in the
         last checkpoint under ``carried/last_weights`` (in :attr:`params` order)."""
 
+    def _progress(self, budget_share: float, iterations: int) -> float:
+        """How far [0, 1] the stage is through ``budget_share`` of its time budget, or through
+        ``iterations`` when it has no budget or the share is 0."""
+        if budget_share > 0 and self.max_time_s > 0:
+            return min(1.0, self.elapsed_s / (budget_share * self.max_time_s))
+        return min(1.0, self.iteration / max(1, iterations))
+
     @property
     def beta(self) -> float:
         """Teacher-execution probability of the current iteration."""
         c = self.cfg
-        if c.beta_time_fraction > 0 and self.max_time_s > 0:
-            frac = min(1.0, self.elapsed_s / (c.beta_time_fraction * self.max_time_s))
-        else:
-            frac = min(1.0, self.iteration / max(1, c.beta_iterations))
+        frac = self._progress(c.beta_time_fraction, c.beta_iterations)
         return c.beta_start + (c.beta_end - c.beta_start) * frac
 
     @property
     def learning_rate(self) -> float:
         """Adam's learning rate at the current iteration (``cfg.learning_rate_end_scale``)."""
         c = self.cfg
-        if self.max_time_s > 0:
-            frac = min(1.0, self.elapsed_s / self.max_time_s)
-        else:
-            frac = min(1.0, self.iteration / max(1, self.iterations))
+        frac = self._progress(1.0, self.iterations)
         return c.learning_rate * (1.0 + (c.learning_rate_end_scale - 1.0) * frac)
 
     def carried_state(self) -> dict[str, Any]:
